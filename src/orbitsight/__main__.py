@@ -1,0 +1,5 @@
+import sys
+
+from orbitsight.cli import main
+
+sys.exit(main())

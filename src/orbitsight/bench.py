@@ -1,0 +1,98 @@
+"""``make bench``: timing tables for the pipeline's stages on this machine.
+
+Each benchmark returns a markdown table; the run prints them and rewrites the
+bench block of docs/benchmarks.md (other sections, such as evaluation tables,
+are kept) with the machine they ran on.  Tests never time anything.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+
+def machine_line() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kb = int(Path("/proc/meminfo").read_text().split()[1])
+        mem = f", {kb / 2**20:.0f} GiB RAM"
+    except (OSError, ValueError, IndexError):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores{mem}, Python {platform.python_version()}"
+
+
+def bench_generation(frames: int = 20) -> str:
+    """Generation speed at 640x480: both views, ground truth and PNG writing."""
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    rows = []
+    tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
+    try:
+        for workers in (1, 2):
+            opts = GenerateOptions(frames=frames, seed=1234, workers=workers, progress=False)
+            t0 = time.perf_counter()
+            generate_recording(tmp / f"w{workers}", 1234, opts)
+            dt = time.perf_counter() - t0
+            rows.append((workers, frames, dt, frames / dt))
+            shutil.rmtree(tmp / f"w{workers}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    lines = [
+        "| workers | frames | wall time (s) | stereo frames/s |",
+        "| ---: | ---: | ---: | ---: |",
+    ]
+    lines += [f"| {w} | {n} | {dt:.2f} | {fps:.2f} |" for w, n, dt, fps in rows]
+    return "\n".join(lines)
+
+
+BENCHMARKS = {
+    "Synthetic recording generation (640x480, both views + ground truth, "
+    "including scene set-up, PNG writing and the COCO file)": bench_generation,
+}
+
+
+START, END = "<!-- bench:start -->", "<!-- bench:end -->"
+
+
+def replace_block(text: str, block: str) -> str:
+    """Put ``block`` between the bench markers, keeping the rest of the file."""
+    wrapped = f"{START}\n{block}\n{END}"
+    if START in text and END in text:
+        head, rest = text.split(START, 1)
+        return head + wrapped + rest.split(END, 1)[1]
+    return (text.rstrip() + "\n\n" if text.strip() else "# Benchmarks\n\n") + wrapped + "\n"
+
+
+def run_benchmarks(out_md: Path | None = None, frames: int = 20) -> str:
+    """Run every benchmark, print its table, and rewrite the bench block of ``out_md``."""
+    parts = [
+        "Speed, written by `make bench` (`orbitsight bench --out docs/benchmarks.md`).",
+        "",
+        f"- machine: {machine_line()}",
+        f"- date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}",
+        "",
+    ]
+    for title, fn in BENCHMARKS.items():
+        table = fn(frames)
+        parts += [f"### {title}", "", table, ""]
+        print(f"\n{title}\n{table}", flush=True)
+    block = "\n".join(parts)
+    if out_md is not None:
+        out_md = Path(out_md)
+        old = out_md.read_text() if out_md.exists() else ""
+        out_md.parent.mkdir(parents=True, exist_ok=True)
+        out_md.write_text(replace_block(old, block))
+    return block

@@ -1,0 +1,148 @@
+"""The ``orbitsight`` command.
+
+Every user error (bad flag, missing file, bad calibration) ends in one line,
+``orbitsight: error: ...``, and exit status 2; nothing already written is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from orbitsight.errors import OrbitsightError
+
+
+def _shard(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"(\d+)/(\d+)", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected i/n (e.g. 0/4), got {text!r}")
+    i, n = int(m.group(1)), int(m.group(2))
+    if n < 1 or i >= n:
+        raise argparse.ArgumentTypeError(f"shard {text}: need 0 <= i < n")
+    return i, n
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"(\d+)x(\d+)", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (e.g. 640x480), got {text!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w < 32 or h < 32 or w > 8192 or h > 8192:
+        raise argparse.ArgumentTypeError(f"image size {text}: each side must be 32..8192")
+    return w, h
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _add_generate(sub) -> None:
+    p = sub.add_parser("generate", help="make a synthetic stereo recording with ground truth",
+                       description="Render a synthetic orbital stereo recording (formats.md) "
+                       "with exact ground truth under OUT/gt/.")
+    p.add_argument("--out", required=True, type=Path, help="recording folder to create")
+    p.add_argument("--frames", type=int, default=30, help="frames per recording (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument("--depth", action="store_true", help="also write depth/ like an RGB-D sensor")
+    p.add_argument("--scenes", type=int, default=1,
+                   help="number of recordings; above 1, OUT holds scene_NNNNN/ (default 1)")
+    p.add_argument("--shard", type=_shard, default=(0, 1), metavar="I/N",
+                   help="make only scenes s with s %% N == I (split across machines)")
+    p.add_argument("--workers", type=int, default=1, help="parallel render processes")
+    p.add_argument("--baseline", type=_positive_float, default=0.12, help="metres (default 0.12)")
+    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                   help="image size (default 640x480)")
+    p.add_argument("--distortion", action="store_true",
+                   help="random mild lens distortion, written into rig.json")
+    p.add_argument("--moving", type=int, default=0, help="objects that move (default 0)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _run_generate(a) -> int:
+    from orbitsight.synth.generate import GenerateOptions, generate
+
+    opts = GenerateOptions(
+        frames=a.frames, seed=a.seed, depth=a.depth, scenes=a.scenes, shard=a.shard,
+        workers=a.workers, baseline=a.baseline, image_size=a.size, distortion=a.distortion,
+        moving=a.moving, overwrite=a.overwrite, progress=not a.quiet,
+    )
+    for path in generate(a.out, opts):
+        print(path)
+    return 0
+
+
+def _run_sheet(a) -> int:
+    from orbitsight.viz import contact_sheet
+
+    print(contact_sheet(a.recording, a.out, n=a.n))
+    return 0
+
+
+def _run_demo(a) -> int:
+    from orbitsight.synth.generate import GenerateOptions, generate
+    from orbitsight.viz import contact_sheet
+
+    out: Path = a.out
+    rec = out / "recording"
+    opts = GenerateOptions(frames=a.frames, seed=a.seed, workers=2, overwrite=True)
+    generate(rec, opts)
+    sheet = contact_sheet(rec, out / "contact_sheet.png", n=6)
+    print(f"recording:     {rec}")
+    print(f"ground truth:  {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
+    print(f"contact sheet: {sheet}")
+    return 0
+
+
+def _run_bench(a) -> int:
+    from orbitsight.bench import run_benchmarks
+
+    run_benchmarks(out_md=a.out, frames=a.frames)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="orbitsight", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_generate(sub)
+    p = sub.add_parser("sheet", help="contact sheet of a recording with its ground truth")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument("-n", type=int, default=6, help="frames to show (default 6)")
+    p = sub.add_parser("demo", help="a synthetic recording through the pipeline, with pictures")
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--seed", type=int, default=2026)
+    p = sub.add_parser("bench", help="benchmarks; prints a table and writes it to --out")
+    p.add_argument("--out", type=Path, default=None, help="markdown file to (re)write")
+    p.add_argument("--frames", type=int, default=20, help="frames to time (default 20)")
+    return parser
+
+
+COMMANDS = {"generate": _run_generate, "sheet": _run_sheet, "demo": _run_demo,
+            "bench": _run_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except OrbitsightError as e:
+        print(f"orbitsight: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("orbitsight: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Evaluation: COCO AP through pycocotools, OKS, pose and shape errors."""

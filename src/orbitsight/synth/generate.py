@@ -1,0 +1,231 @@
+"""``orbitsight generate``: synthetic stereo recordings with exact ground truth.
+
+A recording is built in a hidden ``.NAME.partial`` folder beside its final
+place and renamed only when every frame, the telemetry and the COCO file are
+written, so an interrupted run never leaves a recording that looks complete.
+Rerunning the same command resumes: frames whose ground truth exists are kept
+(each frame depends only on the seed and its index, so the result is the same).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from orbitsight import __version__
+from orbitsight.errors import OrbitsightError
+from orbitsight.io.recording import frame_name, write_json_atomic, write_png_atomic
+from orbitsight.io.rig import Rig, default_rig
+from orbitsight.synth.groundtruth import (
+    GT_DEPTH_SCALE,
+    build_coco,
+    depth_to_u16,
+    read_frame_records,
+    write_frame_gt,
+)
+
+#: Ranges of the optional lens distortion (OpenCV k1, k2, p1, p2): a mild
+#: barrel-to-pincushion spread typical of 4–8 mm machine-vision lenses.
+DISTORTION_RANGES = ((-0.15, 0.05), (-0.03, 0.08), (-0.001, 0.001), (-0.001, 0.001))
+
+
+@dataclass(frozen=True)
+class GenerateOptions:
+    """What ``orbitsight generate`` makes; the CLI flags map one to one."""
+
+    frames: int = 30
+    """Frames per recording."""
+    seed: int = 0
+    """Master seed: the same seed gives the same recording, byte for byte."""
+    depth: bool = False
+    """Also write ``depth/`` (16-bit, rig depth_scale), as an RGB-D sensor would."""
+    scenes: int = 1
+    """Recordings to make; above 1, OUT holds ``scene_NNNNN/`` folders."""
+    shard: tuple[int, int] = (0, 1)
+    """(i, n): make only the scenes s with s % n == i (disjoint across machines)."""
+    workers: int = 1
+    """Processes rendering frames in parallel."""
+    baseline: float = 0.12
+    """Stereo baseline in metres."""
+    image_size: tuple[int, int] = (640, 480)
+    """(width, height) in pixels."""
+    distortion: bool = False
+    """Give both cameras random mild lens distortion (written into rig.json)."""
+    moving: int = 0
+    """Number of objects that move during the recording."""
+    overwrite: bool = False
+    """Replace an existing recording at OUT."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    scene_overrides: dict = field(default_factory=dict)
+    """Extra SceneConfig fields (tests and benchmarks)."""
+
+    def __post_init__(self):
+        if self.frames < 1:
+            raise OrbitsightError(f"--frames must be at least 1, got {self.frames}")
+        if self.scenes < 1:
+            raise OrbitsightError(f"--scenes must be at least 1, got {self.scenes}")
+        if self.workers < 1:
+            raise OrbitsightError(f"--workers must be at least 1, got {self.workers}")
+        i, n = self.shard
+        if n < 1 or not 0 <= i < n:
+            raise OrbitsightError(f"--shard {i}/{n}: need 0 <= i < n")
+        if n > self.scenes:
+            raise OrbitsightError(
+                f"--shard {i}/{n}: shards split scenes, so --scenes must be at least {n}"
+            )
+        if self.seed < 0:
+            raise OrbitsightError(f"--seed must be non-negative, got {self.seed}")
+        if self.moving < 0:
+            raise OrbitsightError(f"--moving must be non-negative, got {self.moving}")
+
+
+def scene_seed(seed: int, scene: int, scenes: int) -> int:
+    """Seed of one scene: the master seed itself for a single recording."""
+    if scenes == 1:
+        return seed
+    return int(np.random.SeedSequence([seed, scene]).generate_state(1)[0])
+
+
+def make_rig(opts: GenerateOptions, seed: int) -> Rig:
+    rig = default_rig(opts.baseline, opts.image_size)
+    if not opts.distortion:
+        return rig
+    rng = np.random.default_rng([seed, 7])
+    dists = [np.array([rng.uniform(*r) for r in DISTORTION_RANGES] + [0.0]) for _ in range(2)]
+    return Rig(rig.image_size, rig.K_left, dists[0], rig.K_right, dists[1], rig.T_right_left,
+               rig.depth_scale)
+
+
+def _scene_config(opts: GenerateOptions):
+    from orbitsight.synth.scene import SceneConfig
+
+    fields = dict(opts.scene_overrides)
+    fields.setdefault("n_moving", opts.moving)
+    try:
+        return SceneConfig(**fields)
+    except TypeError as e:
+        raise OrbitsightError(f"bad scene configuration: {e}") from None
+
+
+# Worker state, set once per process by _init_worker.
+_W: dict = {}
+
+
+def _init_worker(scene, rig: Rig, root: str, depth: bool) -> None:
+    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
+
+
+def _render_one(frame: int) -> int:
+    from orbitsight.synth.render import render_frame
+
+    scene, rig, root = _W["scene"], _W["rig"], _W["root"]
+    fr = render_frame(scene, rig, frame)
+    name = frame_name(frame)
+    write_png_atomic(root / "left" / name, fr.left_rgb)
+    write_png_atomic(root / "right" / name, fr.right_rgb)
+    if _W["depth"]:
+        write_png_atomic(root / "depth" / name, depth_to_u16(fr.depth_left, rig.depth_scale))
+    write_frame_gt(root, fr, frame, frame / scene.fps)
+    return frame
+
+
+def _manifest(opts: GenerateOptions, seed: int) -> dict:
+    keep = asdict(opts)
+    for k in ("scenes", "shard", "workers", "overwrite", "progress", "seed"):
+        keep.pop(k)
+    return {"generator": "orbitsight", "version": __version__, "seed": seed, "options": keep}
+
+
+def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
+    """Make one recording at ``out``; resumes a matching ``.partial`` folder."""
+    from orbitsight.synth.scene import sample_scene
+
+    from orbitsight.synth.groundtruth import scene_description
+
+    out = Path(out)
+    if out.exists() and not opts.overwrite:
+        raise OrbitsightError(f"{out}: already exists (pass --overwrite to replace it)")
+    partial = out.parent / f".{out.name}.partial"
+    manifest = _manifest(opts, seed)
+    mpath = partial / "generation.json"
+    if partial.exists():
+        try:
+            same = json.loads(mpath.read_text()) == json.loads(json.dumps(manifest))
+        except (OSError, json.JSONDecodeError):
+            same = False
+        if not same:
+            shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(mpath, manifest, indent=2)
+
+    rig = make_rig(opts, seed)
+    scene = sample_scene(seed, _scene_config(opts), opts.frames, rig)
+    todo = [
+        f for f in range(opts.frames)
+        if not (partial / "gt" / "frames" / frame_name(f).replace(".png", ".json")).exists()
+    ]
+    bar = tqdm(total=opts.frames, initial=opts.frames - len(todo), unit="frame",
+               desc=out.name, disable=not opts.progress, file=sys.stderr)
+    try:
+        if opts.workers == 1 or len(todo) <= 1:
+            _init_worker(scene, rig, str(partial), opts.depth)
+            for f in todo:
+                _render_one(f)
+                bar.update()
+        else:
+            ctx = mp.get_context("spawn")
+            init_args = (scene, rig, str(partial), opts.depth)
+            with ctx.Pool(opts.workers, _init_worker, init_args) as pool:
+                for _ in pool.imap_unordered(_render_one, todo):
+                    bar.update()
+    finally:
+        bar.close()
+
+    records = read_frame_records(partial)
+    with open(partial / "telemetry.jsonl.tmp", "w") as fh:
+        for rec in records:
+            fh.write(json.dumps({"frame": rec["frame"], "time": rec["time"],
+                                 "T_world_cam": rec["T_world_cam"]}) + "\n")
+    (partial / "telemetry.jsonl.tmp").replace(partial / "telemetry.jsonl")
+    write_json_atomic(partial / "gt" / "coco.json", build_coco(records, rig.image_size))
+    desc = scene_description(scene, partial / "gt")
+    desc.update(seed=seed, frames=opts.frames, gt_depth_scale=GT_DEPTH_SCALE,
+                generator=manifest)
+    write_json_atomic(partial / "gt" / "scene.json", desc, indent=2)
+    rig.save(partial / "rig.json")
+    mpath.unlink()
+
+    if out.exists():
+        trash = out.parent / f".{out.name}.old"
+        shutil.rmtree(trash, ignore_errors=True)
+        out.rename(trash)
+        partial.rename(out)
+        shutil.rmtree(trash)
+    else:
+        partial.rename(out)
+    return out
+
+
+def generate(out: str | Path, opts: GenerateOptions) -> list[Path]:
+    """Make the recordings ``opts`` asks for under ``out``; returns their folders."""
+    out = Path(out)
+    if opts.scenes == 1:
+        return [generate_recording(out, opts.seed, opts)]
+    out.mkdir(parents=True, exist_ok=True)
+    i, n = opts.shard
+    made = []
+    for s in range(i, opts.scenes, n):
+        path = out / f"scene_{s:05d}"
+        if path.exists() and not opts.overwrite:
+            made.append(path)  # finished by an earlier run: resuming a dataset skips it
+            continue
+        made.append(generate_recording(path, scene_seed(opts.seed, s, opts.scenes), opts))
+    return made

@@ -1,0 +1,76 @@
+"""Pictures for people: a contact sheet of frames with their ground truth drawn."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from orbitsight.io.coco import decode_mask
+from orbitsight.io.recording import Recording, frame_name, write_png_atomic
+
+#: One colour per catalog category id (RGB), obstacles magenta-grey.
+CLASS_COLOURS = {
+    1: (255, 80, 80), 2: (80, 160, 255), 3: (80, 255, 120),
+    4: (255, 220, 60), 5: (200, 120, 255), 6: (255, 150, 40),
+}
+OBSTACLE_COLOUR = (255, 0, 255)
+VIS_COLOURS = {2: (0, 255, 0), 1: (255, 255, 0)}
+
+
+def draw_ground_truth(image: np.ndarray, record: dict) -> np.ndarray:
+    """Overlay masks, boxes, keypoints (green visible, yellow hidden) and labels on RGB."""
+    out = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    layers = [(o, OBSTACLE_COLOUR, o["kind"]) for o in record["obstacles"]]
+    layers += [(t, CLASS_COLOURS.get(t["category_id"], (255, 255, 255)), t["class"])
+               for t in record["targets"]]
+    for obj, colour, _ in layers:
+        if obj["area"] == 0:
+            continue
+        m = decode_mask(obj["segmentation"])
+        tint = np.array(colour, dtype=np.float32)
+        out[m] = (0.55 * out[m] + 0.45 * tint).astype(np.uint8)
+        contours, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, contours, -1, colour, 1)
+    for obj, colour, label in layers:
+        if obj["bbox"] is None:
+            continue
+        x, y, w, h = obj["bbox"]
+        cv2.rectangle(out, (int(x), int(y)), (int(x + w - 1), int(y + h - 1)), colour, 1)
+        cv2.putText(out, label, (int(x), max(10, int(y) - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                    colour, 1, cv2.LINE_AA)
+    for t in record["targets"]:
+        for x, y, v in t["keypoints"]:
+            if v in VIS_COLOURS:
+                cv2.circle(out, (round(x), round(y)), 3, VIS_COLOURS[v], -1 if v == 2 else 1,
+                           cv2.LINE_AA)
+    return out
+
+
+def contact_sheet(recording: str | Path, out_png: str | Path, n: int = 6,
+                  columns: int = 3, with_raw: bool = True) -> Path:
+    """Tile ``n`` evenly spaced frames (left image | left image with ground truth)."""
+    rec = Recording(recording)
+    frames = rec.frames
+    pick = sorted({frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))})
+    tiles = []
+    for f in pick:
+        gt = json.loads((rec.root / "gt" / "frames" / frame_name(f).replace(".png", ".json"))
+                        .read_text())
+        left = rec.left(f)
+        left = left if left.ndim == 3 else cv2.cvtColor(left, cv2.COLOR_GRAY2RGB)
+        drawn = draw_ground_truth(left, gt)
+        tile = np.concatenate([left, drawn], axis=1) if with_raw else drawn
+        cv2.putText(tile, f"frame {f}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    columns = max(1, min(columns, len(tiles)))
+    while len(tiles) % columns:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    sheet = np.concatenate(rows, axis=0)
+    write_png_atomic(Path(out_png), sheet)
+    return Path(out_png)

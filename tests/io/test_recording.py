@@ -1,0 +1,84 @@
+"""Reading a recording: frames, sizes, depth and telemetry errors name the file."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from orbitsight.errors import RecordingError
+from orbitsight.io.recording import Recording, atomic_path, read_telemetry
+from orbitsight.io.rig import default_rig
+
+
+@pytest.fixture
+def recording(tmp_path):
+    rig = default_rig(image_size=(64, 48))
+    rig.save(tmp_path / "rig.json")
+    for view in ("left", "right"):
+        (tmp_path / view).mkdir()
+        for f in range(2):
+            img = np.full((48, 64, 3), 40 * f, np.uint8)
+            img[..., 0] = 200  # red in RGB, stored BGR by OpenCV
+            cv2.imwrite(str(tmp_path / view / f"{f:06d}.png"), img[..., ::-1])
+    return tmp_path
+
+
+def test_reads_frames_in_rgb(recording):
+    rec = Recording(recording)
+    assert rec.frames == [0, 1]
+    left = rec.left(1)
+    assert left.shape == (48, 64, 3) and left[0, 0, 0] == 200 and left[0, 0, 2] == 40
+    np.testing.assert_array_equal(rec.T_world_cam(1), np.eye(4))  # no telemetry: still camera
+    assert rec.depth_m(0) is None
+
+
+def test_wrong_size_and_corrupt_image(recording):
+    cv2.imwrite(str(recording / "right" / "000001.png"), np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(RecordingError, match=r"000001.png: image is 10x10 but rig.json says 64x48"):
+        Recording(recording).right(1)
+    (recording / "left" / "000000.png").write_bytes(b"\x89PNG garbage")
+    with pytest.raises(RecordingError, match="000000.png: not a readable image"):
+        Recording(recording).left(0)
+
+
+def test_depth_in_metres_with_holes(recording):
+    (recording / "depth").mkdir()
+    d = np.full((48, 64), 1500, np.uint16)
+    d[0, 0] = 0
+    cv2.imwrite(str(recording / "depth" / "000000.png"), d)
+    depth = Recording(recording).depth_m(0)
+    assert np.isnan(depth[0, 0]) and depth[1, 1] == pytest.approx(1.5)
+    cv2.imwrite(str(recording / "depth" / "000001.png"), np.zeros((48, 64), np.uint8))
+    with pytest.raises(RecordingError, match="000001.png: depth must be a single-channel 16-bit"):
+        Recording(recording).depth_m(1)
+
+
+def test_missing_folders(tmp_path):
+    with pytest.raises(RecordingError, match="no such recording folder"):
+        Recording(tmp_path / "nope")
+    default_rig().save(tmp_path / "rig.json")
+    with pytest.raises(RecordingError, match="left: missing"):
+        Recording(tmp_path)
+
+
+def test_telemetry_errors(tmp_path):
+    p = tmp_path / "telemetry.jsonl"
+    T = np.eye(4).tolist()
+    p.write_text(json.dumps({"frame": 0, "time": 0.0, "T_world_cam": T}) + "\n{bad\n")
+    with pytest.raises(RecordingError, match="telemetry.jsonl:2: bad telemetry record"):
+        read_telemetry(p)
+    T[0][0] = 3.0
+    p.write_text(json.dumps({"frame": 0, "T_world_cam": T}) + "\n")
+    with pytest.raises(RecordingError, match="not orthonormal"):
+        read_telemetry(p)
+
+
+def test_atomic_path_keeps_old_file_on_failure(tmp_path):
+    target = tmp_path / "a.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("boom")
+    assert target.read_text() == "old"
+    assert list(tmp_path.iterdir()) == [target]

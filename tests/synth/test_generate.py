@@ -1,0 +1,153 @@
+"""`orbitsight generate` end to end: formats, determinism, COCO, resume, errors.
+
+Recordings here are small (160x120, a few frames) so the file runs in seconds.
+"""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from pycocotools.coco import COCO
+
+from orbitsight.cli import main
+from orbitsight.errors import OrbitsightError
+from orbitsight.eval.coco_ap import coco_ap, gt_as_results
+from orbitsight.io.recording import Recording
+from orbitsight.synth import generate as gen
+from orbitsight.synth.generate import GenerateOptions, generate
+
+SMALL = dict(frames=3, image_size=(160, 120), progress=False)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "rec"
+    generate(out, GenerateOptions(seed=11, depth=True, **SMALL))
+    return out
+
+
+def test_layout_follows_formats_md(recording):
+    for name in ["rig.json", "telemetry.jsonl", "gt/coco.json", "gt/scene.json"]:
+        assert (recording / name).is_file(), name
+    for folder in ["left", "right", "depth", "gt/frames", "gt/instances", "gt/depth"]:
+        assert len(list((recording / folder).iterdir())) == 3, folder
+    rec = Recording(recording)
+    assert rec.frames == [0, 1, 2] and rec.rig.image_size == (160, 120)
+    assert rec.left(0).shape == (120, 160, 3) and rec.right(2).dtype == np.uint8
+    lines = (recording / "telemetry.jsonl").read_text().splitlines()
+    assert [json.loads(x)["frame"] for x in lines] == [0, 1, 2]
+    # the camera moves smoothly: frame-to-frame steps are small but non-zero
+    steps = np.diff([rec.T_world_cam(f)[:3, 3] for f in rec.frames], axis=0)
+    assert np.all(np.linalg.norm(steps, axis=1) > 0)
+    assert not list(recording.parent.glob(".*partial"))
+
+
+def test_depth_folders_agree(recording):
+    rec = Recording(recording)
+    depth = rec.depth_m(1)
+    gt = cv2.imread(str(recording / "gt/depth/000001.png"), cv2.IMREAD_UNCHANGED) * 1e-4
+    valid = np.isfinite(depth) & (gt > 0)
+    assert valid.sum() > 100
+    np.testing.assert_allclose(depth[valid], gt[valid], atol=0.0006)
+
+
+def test_masks_and_instances_agree(recording):
+    from orbitsight.io.coco import decode_mask, mask_bbox
+
+    rec = json.loads((recording / "gt/frames/000000.json").read_text())
+    inst = cv2.imread(str(recording / "gt/instances/000000.png"), cv2.IMREAD_UNCHANGED)
+    assert 1 <= len(rec["targets"]) <= 6
+    for t in rec["targets"]:
+        m = decode_mask(t["segmentation"])
+        np.testing.assert_array_equal(m, inst == t["id"])
+        assert t["area"] == m.sum() and t["bbox"] == mask_bbox(m)
+        assert len(t["keypoints"]) == len(t["keypoints_cam"])
+        np.testing.assert_allclose(
+            np.asarray(t["T_world_obj"]),
+            np.asarray(rec["T_world_cam"]) @ np.asarray(t["T_cam_obj"]), atol=1e-6)
+
+
+def test_coco_file_scores_one_against_itself(recording):
+    coco = COCO(str(recording / "gt" / "coco.json"))
+    assert coco.getCatIds() == [1, 2, 3, 4, 5, 6]
+    gt = json.loads((recording / "gt" / "coco.json").read_text())
+    assert gt["annotations"], "no targets visible in the test recording"
+    for iou_type in ("segm", "keypoints"):
+        res = coco_ap(gt, gt_as_results(gt), iou_type)
+        assert res["AP"] == pytest.approx(1.0), (iou_type, res)
+
+
+def test_same_seed_same_recording(recording, tmp_path):
+    again = tmp_path / "again"
+    generate(again, GenerateOptions(seed=11, depth=True, workers=2, **SMALL))
+    for rel in ["left/000002.png", "right/000000.png", "gt/frames/000001.json",
+                "gt/coco.json", "telemetry.jsonl", "rig.json"]:
+        assert (again / rel).read_bytes() == (recording / rel).read_bytes(), rel
+    other = tmp_path / "other"
+    generate(other, GenerateOptions(seed=12, **SMALL))
+    assert (other / "left/000000.png").read_bytes() != (recording / "left/000000.png").read_bytes()
+
+
+def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monkeypatch):
+    out = tmp_path / "rec"
+    real = gen._render_one
+    calls = []
+
+    def flaky(frame):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(frame)
+        return real(frame)
+
+    monkeypatch.setattr(gen, "_render_one", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        generate(out, GenerateOptions(seed=11, depth=True, **SMALL))
+    assert not out.exists()
+    assert (tmp_path / ".rec.partial").is_dir()
+    monkeypatch.setattr(gen, "_render_one", real)
+    generate(out, GenerateOptions(seed=11, depth=True, **SMALL))
+    assert not (tmp_path / ".rec.partial").exists()
+    for rel in ["left/000002.png", "gt/coco.json", "telemetry.jsonl"]:
+        assert (out / rel).read_bytes() == (recording / rel).read_bytes(), rel
+
+
+def test_existing_output_is_kept(recording):
+    before = (recording / "gt/coco.json").read_bytes()
+    with pytest.raises(OrbitsightError, match="already exists"):
+        generate(recording, GenerateOptions(seed=11, **SMALL))
+    assert (recording / "gt/coco.json").read_bytes() == before
+
+
+def test_shards_are_disjoint_and_reproducible(tmp_path):
+    opts = dict(frames=1, image_size=(96, 72), progress=False, scenes=3, seed=5)
+    a = generate(tmp_path / "ds", GenerateOptions(shard=(0, 2), **opts))
+    b = generate(tmp_path / "ds", GenerateOptions(shard=(1, 2), **opts))
+    assert [p.name for p in a] == ["scene_00000", "scene_00002"]
+    assert [p.name for p in b] == ["scene_00001"]
+    whole = generate(tmp_path / "whole", GenerateOptions(**opts))
+    for p in whole:
+        assert (p / "left/000000.png").read_bytes() == \
+            (tmp_path / "ds" / p.name / "left/000000.png").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--frames", "0"], "--frames must be at least 1"),
+        (["--shard", "3/2"], "shard 3/2"),
+        (["--shard", "0/2"], "--scenes must be at least 2"),
+        (["--size", "640by480"], "WIDTHxHEIGHT"),
+        (["--baseline", "-1"], "positive number"),
+        (["--workers", "0"], "--workers must be at least 1"),
+    ],
+)
+def test_bad_arguments_give_one_clear_line(tmp_path, capsys, argv, message):
+    try:
+        rc = main(["generate", "--out", str(tmp_path / "x"), "--quiet", *argv])
+    except SystemExit as e:  # argparse errors
+        rc = e.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert message in err[-1]
+    assert not (tmp_path / "x").exists()
