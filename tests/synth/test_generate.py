@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
+import orbitsight.synth.generate as gen
 from orbitsight.cli import main
 from orbitsight.errors import OrbitsightError
 from orbitsight.eval.coco_ap import coco_ap, gt_as_results
 from orbitsight.io.recording import Recording
-from orbitsight.synth import generate as gen
 from orbitsight.synth.generate import GenerateOptions, generate
 
 SMALL = dict(frames=3, image_size=(160, 120), progress=False)

@@ -1,5 +1,9 @@
-"""Synthetic orbital stereo recordings with exact ground truth."""
+"""Synthetic orbital stereo recordings with exact ground truth.
 
-from orbitsight.synth.generate import GenerateOptions, generate, generate_recording
+``orbitsight.synth.generate.generate`` makes recordings; ``synth.scene`` and
+``synth.render`` draw and ray-cast the scenes.
+"""
 
-__all__ = ["GenerateOptions", "generate", "generate_recording"]
+from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+__all__ = ["GenerateOptions", "generate_recording"]

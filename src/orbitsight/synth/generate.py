@@ -146,9 +146,8 @@ def _manifest(opts: GenerateOptions, seed: int) -> dict:
 
 def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
     """Make one recording at ``out``; resumes a matching ``.partial`` folder."""
-    from orbitsight.synth.scene import sample_scene
-
     from orbitsight.synth.groundtruth import scene_description
+    from orbitsight.synth.scene import sample_scene
 
     out = Path(out)
     if out.exists() and not opts.overwrite:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from orbitsight.io.coco import coco_categories, coco_keypoints, encode_mask, mask_bbox
-from orbitsight.io.recording import frame_name, write_json_atomic, write_png_atomic
+from orbitsight.io.recording import atomic_path, frame_name, write_json_atomic, write_png_atomic
 
 #: Metres per unit of gt/depth: 0.1 mm, up to 6.5535 m; farther surfaces read 0.
 GT_DEPTH_SCALE = 1e-4
@@ -131,3 +131,53 @@ def read_frame_records(root: Path) -> list[dict]:
     frames_dir = Path(root) / "gt" / "frames"
     return [json.loads(p.read_text()) for p in sorted(frames_dir.glob("*.json"))]
 
+
+
+def _motion(o) -> dict:
+    return {
+        "T_world_obj_t0": _mat(o.T_world_obj),
+        "velocity_world": np.round(o.velocity_world, 9).tolist(),
+        "omega_world": np.round(o.omega_world, 9).tolist(),
+    }
+
+
+def scene_description(scene, gt_dir: Path) -> dict:
+    """``gt/scene.json``: the static facts of a recording; obstacle and structure meshes
+    are written beside it as PLY in their object frames.
+
+    Objects move as T_world_obj(t) = translate(v t) * T0 with spin ``omega_world``
+    about the object origin (synth.trajectory.moved_pose); most are still (zeros).
+    """
+    gt_dir = Path(gt_dir)
+    targets, obstacles, structure = [], [], []
+    for o in scene.objects:
+        entry = {"id": int(o.id)}
+        if o.kind == "target":
+            entry.update(class_name=o.name, category_id=int(o.category_id),
+                         params={k: float(v) for k, v in o.params.items()}, lod=int(o.lod),
+                         mounted=bool(o.mounted), keypoint_names=list(o.keypoint_names))
+            entry.update(_motion(o))
+            targets.append(entry)
+            continue
+        folder = "obstacles" if o.kind == "obstacle" else "structure"
+        mesh_path = gt_dir / folder / f"{o.id}.ply"
+        mesh_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(mesh_path) as tmp:
+            o.mesh().export(tmp, file_type="ply")
+        entry.update(kind=o.name, mesh=f"{folder}/{o.id}.ply")
+        entry.update(_motion(o))
+        (obstacles if o.kind == "obstacle" else structure).append(entry)
+    for t in targets:
+        t["class"] = t.pop("class_name")
+    return {
+        "background": scene.background,
+        "fps": float(scene.fps),
+        "sun_dir_world": np.round(scene.sun_dir_world, 9).tolist(),
+        "earth": {"dir_world": np.round(scene.sky.earth_dir_world, 9).tolist(),
+                  "visible": bool(scene.sky.earth_visible)},
+        "instance_ids": {"space": 0, "targets": "1-99", "obstacles": "101-199",
+                         "structure": "201-"},
+        "targets": targets,
+        "obstacles": obstacles,
+        "structure": structure,
+    }

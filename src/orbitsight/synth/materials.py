@@ -1,0 +1,233 @@
+"""Orbital materials: a table of reflectance models and vectorised shading.
+
+Every function works on the hit pixels of one material only (flat arrays), so
+textures cost nothing where the material is not seen.  Radiance is linear and
+relative: a white Lambert surface facing the sun returns about its albedo.
+Procedural textures are functions of object-frame coordinates, so they stick to
+the object when it (or the camera) moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LAMBERT, METAL, MLI, SOLAR, MARKER = range(5)
+
+
+@dataclass(frozen=True)
+class Material:
+    """One reflectance model with its constants (linear RGB, 0..1)."""
+
+    kind: int
+    """LAMBERT, METAL, MLI, SOLAR or MARKER."""
+    diffuse: tuple[float, float, float]
+    """Lambert albedo."""
+    specular: tuple[float, float, float] = (0.04, 0.04, 0.04)
+    """Blinn-Phong specular colour (energy-normalised lobe)."""
+    shininess: float = 20.0
+    """Blinn-Phong exponent; hundreds give sharp highlights."""
+
+
+def _paint(r: float, g: float, b: float) -> Material:
+    return Material(LAMBERT, (r, g, b), (0.03, 0.03, 0.03), 12.0)
+
+
+MATERIALS: dict[str, Material] = {
+    "white_paint": _paint(0.72, 0.72, 0.69),
+    "light_grey_paint": _paint(0.48, 0.48, 0.48),
+    "grey_paint": _paint(0.24, 0.24, 0.25),
+    "dark_grey_paint": _paint(0.06, 0.06, 0.065),
+    "beige_paint": _paint(0.60, 0.52, 0.38),
+    "yellow_paint": _paint(0.75, 0.52, 0.04),
+    "orange_paint": _paint(0.80, 0.26, 0.03),
+    "red_paint": _paint(0.58, 0.04, 0.03),
+    "green_paint": _paint(0.05, 0.38, 0.08),
+    "blue_paint": _paint(0.04, 0.12, 0.50),
+    "black_paint": _paint(0.02, 0.02, 0.02),
+    "mli_gold": Material(MLI, (0.10, 0.06, 0.01), (0.95, 0.62, 0.20), 90.0),
+    "mli_silver": Material(MLI, (0.07, 0.07, 0.075), (0.85, 0.86, 0.90), 90.0),
+    "solar_cells": Material(SOLAR, (0.70, 0.70, 0.67), (0.04, 0.04, 0.04), 12.0),
+    "bright_metal": Material(METAL, (0.05, 0.05, 0.05), (0.90, 0.90, 0.92), 300.0),
+    "grey_metal": Material(METAL, (0.16, 0.16, 0.17), (0.45, 0.45, 0.47), 60.0),
+    "marker_bw": Material(MARKER, (0.80, 0.80, 0.80), (0.03, 0.03, 0.03), 12.0),
+    "hull_white": _paint(0.66, 0.66, 0.64),
+    "hull_grey": _paint(0.40, 0.40, 0.41),
+    "hull_beige": _paint(0.55, 0.50, 0.40),
+    "hull_backing": _paint(0.035, 0.035, 0.04),
+}
+MATERIAL_NAMES: tuple[str, ...] = tuple(MATERIALS)
+"""Index order used by the renderer's per-pixel material ids."""
+MATERIAL_INDEX: dict[str, int] = {n: i for i, n in enumerate(MATERIAL_NAMES)}
+_DIFFUSE = np.array([m.diffuse for m in MATERIALS.values()], np.float32)
+_SPECULAR = np.array([m.specular for m in MATERIALS.values()], np.float32)
+_SHININESS = np.array([m.shininess for m in MATERIALS.values()], np.float32)
+#: Materials with a procedural texture (the rest are constant lookups).
+_TEXTURED = np.array(
+    [m.kind in (MLI, SOLAR, MARKER) for m in MATERIALS.values()], np.int64)
+
+#: Fixed crinkle waves for MLI foil: directions (object frame), spatial
+#: frequencies (rad/m) and phases; a fixed seed so every object crinkles alike.
+_rng = np.random.default_rng(12345)
+_WAVE_DIRS = _rng.normal(size=(9, 3)).astype(np.float32)
+_WAVE_DIRS /= np.linalg.norm(_WAVE_DIRS, axis=1, keepdims=True)
+_WAVE_K = (_WAVE_DIRS * _rng.uniform(35.0, 220.0, size=(9, 1))).astype(np.float32)
+_WAVE_PHASE = _rng.uniform(0, 2 * np.pi, size=9).astype(np.float32)
+_WAVE_KN = np.linalg.norm(_WAVE_K, axis=1).astype(np.float32)
+_WAVE_AMP = np.float32(0.16)
+
+SOLAR_PITCH = (0.062, 0.042)
+"""Cell pitch (x, y) in metres on the panel's +z face."""
+SOLAR_LINE = 0.0025
+"""Width in metres of the light lines between cells."""
+MARKER_CELL = 0.012
+"""Side in metres of one black-or-white marker cell."""
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (N, 3) arrays (einsum: far faster than sum(axis=1))."""
+    return np.einsum("ij,ij->i", a, b)
+
+
+def normalize(a: np.ndarray) -> np.ndarray:
+    """Rows of (N, 3) ``a`` scaled to unit length."""
+    return a / (np.sqrt(dot(a, a)) + np.float32(1e-12))[:, None]
+
+
+def matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 3) @ (3,) without the slow generic matvec path."""
+    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
+
+
+def _hash2(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Deterministic pseudo-random values in [0, 1) from integer cells."""
+    h = (i.astype(np.int64) * 73856093) ^ (j.astype(np.int64) * 19349663)
+    h = (h ^ (h >> 13)) * 1274126177
+    return ((h & 0xFFFF).astype(np.float32)) / np.float32(65536.0)
+
+
+def crinkle(n_obj: np.ndarray, p_obj: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Perturb (N, 3) unit normals by creased foil waves of (N, 3) object points.
+
+    footprint: (N,) metres one pixel covers there; waves finer than about two
+    pixels are faded out so distant foil does not sparkle with aliasing.
+    """
+    phase = p_obj @ _WAVE_K.T + _WAVE_PHASE  # (N, 9)
+    s = np.sin(phase)
+    # |sin|^0.4 with sign: flat facets joined by sharp creases, like crumpled foil.
+    w = np.sign(s) * np.abs(s) ** np.float32(0.4)
+    kf = footprint[:, None] * _WAVE_KN[None]
+    w *= np.exp(-(kf * kf) * np.float32(0.8))
+    g = (w @ _WAVE_DIRS) * _WAVE_AMP
+    g -= dot(g, n_obj)[:, None] * n_obj
+    return normalize(n_obj + g)
+
+
+def _coverage(q: np.ndarray, pitch: float, width: float, fw: np.ndarray) -> np.ndarray:
+    """Box-filtered coverage (N,) of lines ``width`` wide every ``pitch`` at coordinates q."""
+    f = np.mod(q, pitch)
+    dist = np.minimum(f, pitch - f)
+    return np.clip(np.float32(0.5) + (np.float32(width / 2) - dist) / fw, 0, 1)
+
+
+def surface_properties(
+    mat_idx: np.ndarray, p_obj: np.ndarray, n_obj: np.ndarray, footprint: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel reflectance from material ids and object-frame geometry.
+
+    mat_idx: (N,) int index into MATERIAL_NAMES; p_obj, n_obj: (N, 3) float32
+    object-frame points and unit normals; footprint: (N,) float32 pixel size on
+    the surface in metres (texture anti-aliasing).  Returns diffuse (N, 3),
+    specular (N, 3), shininess (N,) and the perturbed normals (N, 3), object frame.
+    """
+    diffuse = np.take(_DIFFUSE, mat_idx, axis=0)
+    specular = np.take(_SPECULAR, mat_idx, axis=0)
+    shin = np.take(_SHININESS, mat_idx)
+    n_out = n_obj
+    counts = np.bincount(mat_idx, minlength=len(MATERIAL_NAMES))
+    for mi in np.nonzero(counts * _TEXTURED)[0]:
+        sel = np.nonzero(mat_idx == mi)[0]
+        m = MATERIALS[MATERIAL_NAMES[mi]]
+        if m.kind == MLI:
+            if n_out is n_obj:
+                n_out = n_obj.copy()
+            n_out[sel] = crinkle(n_obj[sel], p_obj[sel], footprint[sel])
+        elif m.kind == SOLAR:
+            _solar(sel, p_obj, n_obj, footprint, diffuse, specular, shin)
+        elif m.kind == MARKER:
+            q = p_obj[sel]
+            bit = _hash2(np.floor(q[:, 0] / MARKER_CELL), np.floor(q[:, 1] / MARKER_CELL)) > 0.5
+            # Too small to resolve: average grey instead of aliasing.
+            a = np.clip(footprint[sel] / MARKER_CELL, 0, 1)[:, None]
+            val = np.where(bit[:, None], np.float32(0.8), np.float32(0.025))
+            diffuse[sel] = val * (1 - a) + np.float32(0.41) * a
+    return diffuse, specular, shin, n_out
+
+
+def _solar(sel, p_obj, n_obj, footprint, diffuse, specular, shin) -> None:
+    """Cells on the +z face (dark blue glass, thin light lines), paint elsewhere."""
+    s = sel[n_obj[sel, 2] > 0.5]
+    q = p_obj[s]
+    fw = np.maximum(footprint[s], np.float32(1e-5))
+    px, py = SOLAR_PITCH
+    line = np.maximum(_coverage(q[:, 0], px, SOLAR_LINE, fw),
+                      _coverage(q[:, 1], py, SOLAR_LINE, fw))[:, None]
+    tint = _hash2(np.floor(q[:, 0] / px), np.floor(q[:, 1] / py))[:, None] * np.float32(0.012)
+    cell = np.array([0.008, 0.012, 0.045], np.float32)
+    cell = cell + tint * np.array([0.3, 0.5, 1.0], np.float32)
+    diffuse[s] = line * np.float32(0.45) + (1 - line) * cell
+    specular[s] = line * np.float32(0.05) + (1 - line) * np.float32(0.35)
+    shin[s] = np.float32(300.0)
+
+
+def shade(
+    diffuse: np.ndarray,
+    specular: np.ndarray,
+    shin: np.ndarray,
+    n_dot_sun: np.ndarray,
+    n_dot_view: np.ndarray,
+    view_dot_sun: np.ndarray,
+    n_dot_earth: np.ndarray,
+    lit: np.ndarray,
+    light: LightRig,
+) -> np.ndarray:
+    """Linear radiance (3, N) float32, channel first: hard sun (masked by ``lit``),
+    ambient and Earth-shine.
+
+    Takes diffuse and specular colours (N, 3), shininess (N,) and the per-pixel
+    cosines (N,) between the unit shading normal, the unit vector to the camera,
+    the sun and the Earth; lit: (N,) bool, False where a shadow ray was blocked.
+    Blinn-Phong with an energy-normalised lobe.  Works per channel on 1-D arrays
+    (numpy broadcasts (N, 1) x (3,) slowly).
+    """
+    cos_sun = np.where(lit, np.maximum(n_dot_sun, np.float32(0.0)), np.float32(0.0))
+    nde = np.maximum(n_dot_earth, np.float32(0.0))
+    # n.h from cosines alone: h = (v + s) / |v + s|, |v + s|^2 = 2 + 2 v.s.
+    ndh = (n_dot_view + n_dot_sun) / np.sqrt(np.maximum(2 + 2 * view_dot_sun, np.float32(1e-6)))
+    ndh = np.clip(ndh, np.float32(1e-6), np.float32(1.0))
+    lobe = (shin + np.float32(8.0)) * np.float32(1 / (8.0 * np.pi)) * np.exp(shin * np.log(ndh))
+    lobe *= cos_sun
+    dT, sT = np.ascontiguousarray(diffuse.T), np.ascontiguousarray(specular.T)
+    out = np.empty((3, len(cos_sun)), np.float32)
+    for c in range(3):
+        sun_c = np.float32(light.sun_rgb[c])
+        irr = cos_sun * sun_c
+        irr += nde * np.float32(light.earthshine_rgb[c])
+        irr += np.float32(light.ambient_rgb[c])
+        out[c] = dT[c] * irr + sT[c] * (lobe * sun_c)
+    return out
+
+
+@dataclass(frozen=True)
+class LightRig:
+    """The orbital lighting of a scene (linear RGB irradiance, relative units)."""
+
+    earth_dir_world: np.ndarray
+    """(3,) unit vector towards the Earth's centre, world frame."""
+    sun_rgb: tuple[float, float, float] = (1.0, 0.98, 0.95)
+    """Irradiance of the sun on a surface facing it."""
+    ambient_rgb: tuple[float, float, float] = (0.010, 0.010, 0.011)
+    """Uniform fill (scattering off nearby structure)."""
+    earthshine_rgb: tuple[float, float, float] = (0.045, 0.065, 0.10)
+    """Weak bluish fill from the Earth's direction."""
