@@ -82,3 +82,15 @@ def test_atomic_path_keeps_old_file_on_failure(tmp_path):
         raise RuntimeError("boom")
     assert target.read_text() == "old"
     assert list(tmp_path.iterdir()) == [target]
+
+
+def test_atomic_files_get_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    from orbitsight.io.recording import FILE_MODE
+
+    with atomic_path(tmp_path / "b.json") as tmp:
+        tmp.write_text("{}")
+    mode = stat.S_IMODE(os.stat(tmp_path / "b.json").st_mode)
+    assert mode == FILE_MODE and mode & stat.S_IRGRP

@@ -25,6 +25,16 @@ from orbitsight.io.rig import Rig, load_rig
 FRAME_RE = re.compile(r"^(\d{6})\.png$")
 
 
+def _file_mode() -> int:
+    # mkstemp creates 0600 files; published files get the usual 0666 & ~umask.
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+FILE_MODE = _file_mode()
+
+
 def frame_name(frame: int) -> str:
     """File name of a frame: six digits, formats.md."""
     return f"{frame:06d}.png"
@@ -39,6 +49,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
