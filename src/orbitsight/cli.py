@@ -102,6 +102,60 @@ def _run_demo(a) -> int:
     return 0
 
 
+def _run_templates(a) -> int:
+    from orbitsight.catalog import load_catalog, load_template
+
+    templates = [load_template(p) for p in a.files] if a.files else list(load_catalog().values())
+    for t in templates:
+        params = ", ".join(f"{n} [{lo:g}, {hi:g}]" for n, (lo, hi) in t.param_ranges.items())
+        print(f"{t.category_id} {t.name}: {len(t.part_names)} parts, "
+              f"{len(t.keypoint_names)} keypoints, params {params}")
+    return 0
+
+
+def _run_depth(a) -> int:
+    from orbitsight.stereo import run_depth
+
+    print(run_depth(a.recording, a.out, progress=not a.quiet))
+    return 0
+
+
+def _detector(a):
+    if a.detector == "oracle":
+        from orbitsight.detect.oracle import DEGRADED, OracleConfig, OracleDetector
+
+        cfg = DEGRADED if a.degrade else OracleConfig()
+        return OracleDetector(a.recording, cfg)
+    raise OrbitsightError(
+        "the network detector is not available yet (issue 4); use --detector oracle"
+    )
+
+
+def _frames_arg(a) -> list[int] | None:
+    return None if a.max_frames is None else list(range(a.max_frames))
+
+
+def _run_run(a) -> int:
+    from orbitsight.pipeline import run_recording
+
+    out = run_recording(a.recording, a.out, _detector(a), frames=_frames_arg(a),
+                        progress=not a.quiet)
+    print(out)
+    return 0
+
+
+def _run_eval(a) -> int:
+    from orbitsight.eval.report import evaluate, format_report
+
+    report = evaluate(a.recording, a.results)
+    print(format_report(report))
+    if a.json:
+        import json
+
+        a.json.write_text(json.dumps(report, indent=2))
+    return 0
+
+
 def _run_bench(a) -> int:
     from orbitsight.bench import run_benchmarks
 
@@ -121,14 +175,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--seed", type=int, default=2026)
+    p = sub.add_parser("templates", help="validate template files (default: the catalog)")
+    p.add_argument("files", nargs="*", type=Path, help="template JSON files to check")
+    p = sub.add_parser("depth", help="stereo depth of a recording, written as an RGB-D recording")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, required=True,
+                   help="folder to write (depth/, left/, rig.json)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p = sub.add_parser("run", help="the pipeline on a recording: detections.json, frames.jsonl")
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    p.add_argument("--detector", choices=["oracle", "network"], default="oracle",
+                   help="where the 2-D detections come from (default oracle)")
+    p.add_argument("--degrade", action="store_true",
+                   help="oracle only: keypoint noise 2 px, degraded masks, dropped keypoints")
+    p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p = sub.add_parser("eval", help="score a results folder against a recording's ground truth")
+    p.add_argument("recording", type=Path)
+    p.add_argument("results", type=Path)
+    p.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON")
     p = sub.add_parser("bench", help="benchmarks; prints a table and writes it to --out")
     p.add_argument("--out", type=Path, default=None, help="markdown file to (re)write")
     p.add_argument("--frames", type=int, default=20, help="frames to time (default 20)")
     return parser
 
 
-COMMANDS = {"generate": _run_generate, "sheet": _run_sheet, "demo": _run_demo,
-            "bench": _run_bench}
+COMMANDS = {
+    "generate": _run_generate, "sheet": _run_sheet, "demo": _run_demo,
+    "templates": _run_templates, "depth": _run_depth, "run": _run_run, "eval": _run_eval,
+    "bench": _run_bench,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
