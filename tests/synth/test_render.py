@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -220,3 +222,25 @@ def test_materials_look_as_the_catalog_says():
     assert np.median(cells) < 40 < 150 < np.median(back)  # dark cells, white back
     assert cells[:, 2].mean() > cells[:, 0].mean()  # bluish
     assert np.percentile(cells.mean(axis=1), 99) > 60  # the light lines between cells
+
+
+def test_reused_ray_scene_renders_as_a_fresh_one():
+    """The per-process RaycastingScene cache is invisible: same frames, moving objects move."""
+    from orbitsight.synth import render
+
+    still = SceneObject.target(1, "oru_box", PARAMS, _fronto(-0.25), lod=0)
+    moving = SceneObject.target(2, "oru_box", PARAMS, _fronto(0.25), lod=0)
+    moving = dataclasses.replace(moving, velocity_world=np.array([0.5, 0.0, 0.0]))
+    scene = Scene.from_objects([still, moving], np.stack([np.eye(4)] * 3), effects=None)
+    warm = [render_frame(scene, RIG, f) for f in (0, 1, 2)]
+    for f, fr in zip((0, 1, 2), warm, strict=True):
+        render._SCENE_CACHE.clear()
+        cold = render_frame(scene, RIG, f)
+        np.testing.assert_array_equal(fr.depth_left, cold.depth_left)
+        np.testing.assert_array_equal(fr.instances_right, cold.instances_right)
+        np.testing.assert_array_equal(fr.left_rgb, cold.left_rgb)
+    # The moving box's mask shifts right (0.05 m per frame at 10 fps), the still one stays.
+    cols = [np.nonzero((fr.instances_left == 2).any(0))[0] for fr in warm]
+    assert cols[0][0] < cols[1][0] < cols[2][0]
+    still_masks = [fr.instances_left == 1 for fr in warm]
+    assert np.array_equal(still_masks[0], still_masks[2])

@@ -128,10 +128,13 @@ def _fbm3(q: np.ndarray) -> np.ndarray:
     """Cheap smooth pseudo-noise on (N, 3) points: sum of warped sines, roughly in [-1, 1]."""
     out = np.zeros(len(q), np.float32)
     amp, freq = 0.5, 3.0
+    # Contiguous columns: sines of strided (N, 3) columns run at half speed.
+    x, y, z = (np.ascontiguousarray(q[:, i]) for i in range(3))
     for k in range(4):
-        a = q * np.float32(freq)
-        out += amp * np.sin(a[:, 0] + 1.7 * np.sin(a[:, 1] * 1.3 + k)) * np.cos(
-            a[:, 2] * 1.1 + 1.3 * np.sin(a[:, 0] * 0.9 - k)
+        f = np.float32(freq)
+        ax, ay, az = x * f, y * f, z * f
+        out += amp * np.sin(ax + 1.7 * np.sin(ay * 1.3 + k)) * np.cos(
+            az * 1.1 + 1.3 * np.sin(ax * 0.9 - k)
         )
         amp *= 0.55
         freq *= 2.1
@@ -152,7 +155,7 @@ def earth_radiance(
         return out, np.zeros(n, bool)
     c = sky.earth_dir_world
     r = np.sin(sky.earth_angular_radius)
-    b = rays_world @ c
+    b = rays_world[:, 0] * c[0] + rays_world[:, 1] * c[1] + rays_world[:, 2] * c[2]
     disc = b * b - (1.0 - r * r)
     hit = (disc > 0) & (b > 0)
     # Atmosphere glow: a thin bluish band just above the limb.
@@ -180,7 +183,7 @@ def earth_radiance(
     cos_sun = np.clip(nrm @ sun_dir_world, 0, 1).astype(np.float32)
     # Rim brightening: the atmosphere seen at grazing angles near the limb.
     mu = np.clip(-(nrm * d).sum(1), 0, 1).astype(np.float32)
-    haze = (1 - mu) ** 4
+    haze = np.square(np.square(1 - mu))
     rad = albedo * cos_sun[:, None] * (1 - 0.6 * haze[:, None])
     rad += (haze * np.clip(cos_sun + 0.2, 0, 1))[:, None] * np.array([0.12, 0.25, 0.6], np.float32)
     out[hit] = rad * np.float32(0.9)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 LAMBERT, METAL, MLI, SOLAR, MARKER = range(5)
@@ -76,6 +77,7 @@ _WAVE_K = (_WAVE_DIRS * _rng.uniform(35.0, 220.0, size=(9, 1))).astype(np.float3
 _WAVE_PHASE = _rng.uniform(0, 2 * np.pi, size=9).astype(np.float32)
 _WAVE_KN = np.linalg.norm(_WAVE_K, axis=1).astype(np.float32)
 _WAVE_AMP = np.float32(0.16)
+_WAVE_DIRS_T = np.ascontiguousarray(_WAVE_DIRS.T)
 
 SOLAR_PITCH = (0.062, 0.042)
 """Cell pitch (x, y) in metres on the panel's +z face."""
@@ -100,6 +102,19 @@ def matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
 
 
+def rows_times(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``a @ m.T`` for (N, C) float32 rows and a (D, C) matrix: (N, D) float32.
+
+    Through cv2.transform rather than BLAS: OpenBLAS threads make these tall, thin
+    products several times slower, and ten times slower when the cores are busy.
+    """
+    n, c = a.shape
+    m = np.asarray(m, np.float32)
+    if n == 0:
+        return np.empty((0, m.shape[0]), np.float32)
+    return cv2.transform(np.ascontiguousarray(a, np.float32).reshape(n, 1, c), m).reshape(n, -1)
+
+
 def _hash2(i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Deterministic pseudo-random values in [0, 1) from integer cells."""
     h = (i.astype(np.int64) * 73856093) ^ (j.astype(np.int64) * 19349663)
@@ -113,13 +128,13 @@ def crinkle(n_obj: np.ndarray, p_obj: np.ndarray, footprint: np.ndarray) -> np.n
     footprint: (N,) metres one pixel covers there; waves finer than about two
     pixels are faded out so distant foil does not sparkle with aliasing.
     """
-    phase = p_obj @ _WAVE_K.T + _WAVE_PHASE  # (N, 9)
+    phase = rows_times(p_obj, _WAVE_K) + _WAVE_PHASE  # (N, 9)
     s = np.sin(phase)
     # |sin|^0.4 with sign: flat facets joined by sharp creases, like crumpled foil.
     w = np.sign(s) * np.abs(s) ** np.float32(0.4)
     kf = footprint[:, None] * _WAVE_KN[None]
     w *= np.exp(-(kf * kf) * np.float32(0.8))
-    g = (w @ _WAVE_DIRS) * _WAVE_AMP
+    g = rows_times(w, _WAVE_DIRS_T) * _WAVE_AMP
     g -= dot(g, n_obj)[:, None] * n_obj
     return normalize(n_obj + g)
 
@@ -201,21 +216,36 @@ def shade(
     Blinn-Phong with an energy-normalised lobe.  Works per channel on 1-D arrays
     (numpy broadcasts (N, 1) x (3,) slowly).
     """
-    cos_sun = np.where(lit, np.maximum(n_dot_sun, np.float32(0.0)), np.float32(0.0))
+    cos_sun = np.maximum(n_dot_sun, np.float32(0.0))
+    cos_sun *= lit
     nde = np.maximum(n_dot_earth, np.float32(0.0))
     # n.h from cosines alone: h = (v + s) / |v + s|, |v + s|^2 = 2 + 2 v.s.
-    ndh = (n_dot_view + n_dot_sun) / np.sqrt(np.maximum(2 + 2 * view_dot_sun, np.float32(1e-6)))
-    ndh = np.clip(ndh, np.float32(1e-6), np.float32(1.0))
-    lobe = (shin + np.float32(8.0)) * np.float32(1 / (8.0 * np.pi)) * np.exp(shin * np.log(ndh))
+    ndh = view_dot_sun * np.float32(2)
+    ndh += np.float32(2)
+    np.maximum(ndh, np.float32(1e-6), out=ndh)
+    np.sqrt(ndh, out=ndh)
+    np.divide(n_dot_view + n_dot_sun, ndh, out=ndh)
+    np.clip(ndh, np.float32(1e-6), np.float32(1.0), out=ndh)
+    lobe = np.log(ndh, out=ndh)
+    lobe *= shin
+    np.exp(lobe, out=lobe)
+    lobe *= shin + np.float32(8.0)
     lobe *= cos_sun
-    dT, sT = np.ascontiguousarray(diffuse.T), np.ascontiguousarray(specular.T)
+    lobe *= np.float32(1 / (8.0 * np.pi))
+    # In place, one scratch row: fresh (N,) temporaries cost page faults, not arithmetic.
     out = np.empty((3, len(cos_sun)), np.float32)
+    tmp = np.empty(len(cos_sun), np.float32)
     for c in range(3):
         sun_c = np.float32(light.sun_rgb[c])
-        irr = cos_sun * sun_c
-        irr += nde * np.float32(light.earthshine_rgb[c])
-        irr += np.float32(light.ambient_rgb[c])
-        out[c] = dT[c] * irr + sT[c] * (lobe * sun_c)
+        o = out[c]
+        np.multiply(cos_sun, sun_c, out=o)
+        np.multiply(nde, np.float32(light.earthshine_rgb[c]), out=tmp)
+        o += tmp
+        o += np.float32(light.ambient_rgb[c])
+        o *= diffuse[:, c]
+        np.multiply(lobe, specular[:, c], out=tmp)
+        tmp *= sun_c
+        o += tmp
     return out
 
 

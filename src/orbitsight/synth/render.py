@@ -1,6 +1,7 @@
 """Ray-cast stereo rendering of a Scene with exact ground truth (Open3D RaycastingScene).
 
-One RaycastingScene per frame holds every object at its pose at that time.  Each
+One RaycastingScene holds every object at its pose at the frame's time (reused
+by the next frame while nothing moves; see ``_cached_scene``).  Each
 view casts one ray per pixel centre (``camera.pixel_rays``, so distortion is in
 the rays and the images are the distorted images), shades the hits, casts
 shadow rays towards the sun, and adds the sky.  Frames are independent: frame i
@@ -26,6 +27,7 @@ from orbitsight.synth.materials import (
     dot,
     matvec,
     normalize,
+    rows_times,
     shade,
     surface_properties,
 )
@@ -130,6 +132,26 @@ def _image_bounds(K, dist, size) -> tuple[np.ndarray, np.ndarray]:
     return _BORDER[key]
 
 
+_SCENE_CACHE: list = []
+"""[(objects, poses, RaycastingScene)]: the last scene built in this process."""
+
+
+def _cached_scene(objects, poses) -> o3d.t.geometry.RaycastingScene:
+    """The RaycastingScene of ``objects`` at ``poses``, reused while neither changes.
+
+    Frames of one scene are rendered in turn by a worker; when nothing moves, every
+    frame shares one BVH (Open3D builds it lazily on the first cast).  The cache holds
+    the objects tuple itself, so its identity cannot be recycled while cached.
+    """
+    if _SCENE_CACHE:
+        objs, ps, rc = _SCENE_CACHE[0]
+        if objs is objects and all(np.array_equal(a, b) for a, b in zip(ps, poses, strict=True)):
+            return rc
+    rc = _raycasting_scene(objects, poses)
+    _SCENE_CACHE[:] = [(objects, [np.array(T, copy=True) for T in poses], rc)]
+    return rc
+
+
 def _raycasting_scene(objects, poses) -> o3d.t.geometry.RaycastingScene:
     rc = o3d.t.geometry.RaycastingScene()
     for obj, T in zip(objects, poses, strict=True):
@@ -153,13 +175,38 @@ def _normals_obj(obj: SceneObject, p_obj, prim, uvs, g_obj) -> np.ndarray:
     return g_obj
 
 
+_ROW = np.dtype((np.void, 12))
+
+
+def _put_rows(dst: np.ndarray, idx: np.ndarray, rows: np.ndarray) -> None:
+    """``dst[idx] = rows`` for C-contiguous (N, 3) and (M, 3) float32, each row moved as one
+    12-byte item: twice as fast as three per-channel puts, and no transpose after."""
+    np.put(dst.view(_ROW).ravel(), idx, np.ascontiguousarray(rows, np.float32).view(_ROW).ravel())
+
+
+def _negate_rows(a: np.ndarray, flip: np.ndarray) -> None:
+    """Negate the rows of (N, 3) ``a`` where (N,) bool ``flip``, in place.
+
+    A few rows through an index list, many through a sign per column: both far
+    cheaper than a boolean row mask.
+    """
+    idx = np.nonzero(flip)[0]
+    if len(idx) * 16 < len(a):
+        if len(idx):
+            a[idx] *= -1
+        return
+    sign = np.float32(1) - np.float32(2) * flip
+    for c in range(a.shape[1]):
+        a[:, c] *= sign
+
+
 def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     """Linear radiance (H, W, 3) float32, depth (H, W) float32, instance ids (H, W) uint16."""
     w, h = size
     d_cam = camera_rays(K, dist, size)
     R = T_world_view[:3, :3].astype(np.float32)
     o = T_world_view[:3, 3].astype(np.float32)
-    d_w = d_cam @ R.T
+    d_w = rows_times(d_cam, R)
     rays = np.empty((len(d_w), 6), np.float32)
     rays[:, :3] = o
     rays[:, 3:] = d_w
@@ -170,7 +217,8 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     # (np.take, not fancy indexing: several times faster on (N, 3) rows.)
     hi = np.nonzero(np.isfinite(t_hit))[0]
     gid = np.take(gid_all, hi)
-    order = np.argsort(gid, kind="stable")
+    # Stable argsort of 8- or 16-bit keys is a radix sort: several times faster.
+    order = np.argsort(gid.astype(np.uint8 if len(objects) <= 256 else np.uint16), kind="stable")
     hi, gid = np.take(hi, order), np.take(gid, order).astype(np.int64)
     bounds = np.searchsorted(gid, np.arange(len(objects) + 1))
     th = np.take(t_hit, hi)
@@ -178,8 +226,11 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     prim = np.take(ans["primitive_ids"].numpy(), hi).astype(np.int64)
     g = np.take(ans["primitive_normals"].numpy(), hi, axis=0)
     g_dot_d = dot(g, dh)
-    g[g_dot_d > 0] *= -1
-    p_w = o + th[:, None] * dh
+    _negate_rows(g, g_dot_d > 0)
+    p_w = np.empty_like(dh)
+    for c in range(3):  # per column: numpy broadcasts (N, 1) x (N, 3) slowly
+        np.multiply(dh[:, c], th, out=p_w[:, c])
+        p_w[:, c] += o[c]
 
     m = len(hi)
     p_obj = np.empty((m, 3), np.float32)
@@ -192,14 +243,16 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
             continue
         Rk = None if np.array_equal(poses[k], np.eye(4)) else poses[k][:3, :3].astype(np.float32)
         groups.append((a, b, Rk))
-        p_o = p_w[a:b] if Rk is None else (p_w[a:b] - poses[k][:3, 3].astype(np.float32)) @ Rk
-        g_o = g[a:b] if Rk is None else g[a:b] @ Rk
+        Rt = None if Rk is None else np.ascontiguousarray(Rk.T)
+        p_o = p_w[a:b] if Rk is None else rows_times(
+            p_w[a:b] - poses[k][:3, 3].astype(np.float32), Rt)
+        g_o = g[a:b] if Rk is None else rows_times(g[a:b], Rt)
         uvs = None if obj.vertex_normals_obj is None else np.take(
             ans["primitive_uvs"].numpy(), hi[a:b], axis=0)
         n_o = _normals_obj(obj, p_o, prim[a:b], uvs, g_o)
         if n_o is not g_o:
             # Sheets and back faces: the shading normal faces the same side as the hit face.
-            n_o[dot(n_o, g_o) < 0] *= -1
+            _negate_rows(n_o, dot(n_o, g_o) < 0)
         p_obj[a:b], n_obj[a:b] = p_o, n_o
         mats[a:b] = np.take(obj.face_material, prim[a:b])
     # Pixel footprint on the surface: range over focal length, stretched by obliquity.
@@ -208,7 +261,7 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     n_w = n2
     for a, b, Rk in groups:
         if Rk is not None:
-            n_w[a:b] = n2[a:b] @ Rk.T
+            n_w[a:b] = rows_times(n2[a:b], Rk)
     # Smooth or bumped normals must not turn away from the camera.
     ndv = -dot(n_w, dh)
     bad = np.nonzero(ndv < 0.02)[0]
@@ -225,20 +278,17 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
                                 np.take(th, cand), sun)
     vds = -matvec(dh, sun)
     nde = matvec(n_w, light.earth_dir_world.astype(np.float32))
-    # Channel-first (3, H*W): per-channel 1-D puts are far cheaper than row scatters.
-    img = np.zeros((3, h * w), np.float32)
+    img = np.zeros((h * w, 3), np.float32)
     rad = shade(diffuse, specular, shin, nds, ndv, vds, nde, lit, light)
-    for c in range(3):
-        np.put(img[c], hi, rad[c])
+    _put_rows(img, hi, np.ascontiguousarray(rad.T))
 
     free = np.ones(h * w, bool)
     free[hi] = False
     mi = np.nonzero(free)[0]
     rad, on_earth = earth_radiance(np.take(d_w, mi, axis=0), scene.sky, scene.sun_dir_world)
-    for c in range(3):
-        np.put(img[c], mi, rad[:, c])
+    _put_rows(img, mi, rad)
     free[mi[on_earth]] = False
-    img = np.ascontiguousarray(img.reshape(3, h, w).transpose(1, 2, 0))
+    img = img.reshape(h, w, 3)
     draw_stars(img, free.reshape(h, w), scene.sky, T_world_view[:3, :3], K, dist)
 
     depth = np.zeros(h * w, np.float32)
@@ -267,22 +317,37 @@ _SRGB_LUT = np.clip(
 ).astype(np.uint8)
 
 
-def to_srgb8(linear: np.ndarray) -> np.ndarray:
-    """(H, W, 3) linear [0, 1] float -> sRGB uint8 (clipped) through a 4096-entry table."""
-    idx = np.clip(linear * 4095 + 0.5, 0, 4095).astype(np.int32)
-    return _SRGB_LUT[idx]
+def to_srgb8(linear: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """(H, W, 3) linear [0, 1] float (times ``scale``) -> sRGB uint8 (clipped) through a
+    4096-entry table."""
+    idx = linear * np.float32(4095 * scale)
+    idx += np.float32(0.5)
+    np.clip(idx, 0, 4095, out=idx)
+    # mode="clip" skips take's bounds check (idx is already in range): twice as fast.
+    return np.take(_SRGB_LUT, idx.astype(np.int32), mode="clip")
 
 
 def sensor(img: np.ndarray, gain: float, fx: CameraEffects | None, rng) -> np.ndarray:
-    """Exposure, optical blur, shot and read noise, sRGB gamma, 8 bits."""
-    img = img * np.float32(gain)
-    if fx is not None:
-        if fx.blur_sigma > 0:
-            img = cv2.GaussianBlur(img, (0, 0), fx.blur_sigma)
-        e = np.maximum(img, 0) * np.float32(fx.full_well)
-        noise = rng.standard_normal(img.shape, dtype=np.float32)
-        img = (e + noise * np.sqrt(e + np.float32(fx.read_noise**2))) / np.float32(fx.full_well)
-    return to_srgb8(img)
+    """Exposure, optical blur, shot and read noise, sRGB gamma, 8 bits.
+
+    The noise is OpenCV's Gaussian generator (about four times numpy's speed), seeded
+    from ``rng`` so the image stays a function of the frame's seed.
+    """
+    if fx is None:
+        return to_srgb8(img, gain)
+    if fx.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), fx.blur_sigma)
+    # Blur is linear, so exposure and full-well scaling fold into one multiply after it.
+    e = img * np.float32(gain * fx.full_well)
+    np.maximum(e, 0, out=e)
+    sd = e + np.float32(fx.read_noise**2)
+    np.sqrt(sd, out=sd)
+    noise = np.empty_like(e)
+    cv2.setRNGSeed(int(rng.integers(1, 2**31)))
+    cv2.randn(noise.reshape(e.shape[0], -1), 0.0, 1.0)
+    sd *= noise
+    sd += e
+    return to_srgb8(sd, 1.0 / fx.full_well)
 
 
 def _keypoint_visibility(rc, kp_cam, kp_img, T_world_cam, size, d_cam_border) -> np.ndarray:
@@ -315,7 +380,7 @@ def render_frame(scene: Scene, rig: Rig, frame: int) -> FrameRender:
     t = scene.time(frame)
     objects = scene.objects
     poses = [ob.pose(t) for ob in objects]
-    rc = _raycasting_scene(objects, poses)
+    rc = _cached_scene(objects, poses)
     light = LightRig(scene.sky.earth_dir_world)
     T_wl = scene.T_world_cam[frame]
     T_wr = T_wl @ invert_transform(rig.T_right_left)
