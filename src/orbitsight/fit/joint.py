@@ -1,0 +1,270 @@
+"""Stage 4c: joint refinement of pose (6 DoF) and parameters.
+
+Robust least squares over x = (rotation vector of a correction R = exp(w) R0,
+translation, free parameters), bounded by the catalog ranges, with three groups
+of residuals:
+
+* refined points: the template's signed distance at the current parameters
+  (``Model.sdf``, object frame), at most ``max_points`` of them;
+* lifted keypoints, split along each keypoint's ray: the part across the ray is
+  as good as the 2-D keypoint, the part along it carries the lifting bias of
+  silhouette and hidden keypoints (``refine.lift``) and is weighted down;
+* a prior tying the parameters measured on the cloud (``fit.size``: the dish
+  diameter from its rim) to that measure, as the signed distance of visible points
+  cannot tell a dish larger than its rim; keypoint-measured parameters get none.
+
+Each residual goes through a soft-L1 (pseudo-Huber) map with its own scale
+before the group weights, so ``least_squares`` runs with a linear loss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from orbitsight.catalog import get_template
+from orbitsight.fit.size import keypoints_fast
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    """Joint pose and size refinement."""
+
+    max_points: int = 200
+    """Refined points used (a deterministic random subset)."""
+    lod: int = 1
+    """Template level of detail fitted (lod 2 details are left to the robust loss)."""
+    sdf_scale_m: float = 0.01
+    """Soft-L1 scale of the signed distances in the final stage, metres."""
+    coarse_sdf_scales_m: tuple[float, ...] = ()
+    """Wider soft-L1 scales run first (a graduated basin for a rough start), metres."""
+    keypoint_scale_m: float = 0.02
+    """Soft-L1 scale of the keypoint residuals, metres."""
+    sdf_weight: float = 1.0
+    """Weight of the point group (per point over sqrt(N))."""
+    keypoint_weight: float = 1.0
+    """Weight of the keypoint group across the rays (per keypoint over sqrt(k))."""
+    along_ray_weight: float = 0.2
+    """Extra factor on the keypoint residual along the ray (lifting bias)."""
+    two_sided_min_weight: float = 0.5
+    """Keypoints below this weight (hidden ones, predicted with low p) only bound
+    their depth from the front."""
+    prior_scale_m: float = 0.05
+    """Parameter prior: a deviation of this much costs as much as one keypoint."""
+    prior_weight: float = 0.3
+    """Weight of the parameter prior."""
+    max_nfev: int = 30
+    """Residual evaluations allowed to least_squares (each a model instance)."""
+    tol: float = 1e-5
+    """ftol, xtol and gtol of least_squares (relative cost / step / gradient)."""
+    seed: int = 0
+    """Seed of the point subset."""
+    analytic_pose_jacobian: bool = True
+    """Pose columns from the SDF's spatial gradient (fast); False: 2-point differences."""
+
+
+@dataclass(frozen=True)
+class JointResult:
+    """Outcome of ``refine_joint``."""
+
+    T_cam_obj: np.ndarray
+    """(4, 4) float64 template frame to left camera."""
+    params: dict[str, float]
+    """Fitted parameters, inside the catalog ranges."""
+    cost: float
+    """Final robust cost (half the sum of squared mapped residuals)."""
+    rms_sdf_m: float
+    """RMS signed distance of the points used, metres."""
+    median_abs_sdf_m: float
+    """Median absolute signed distance of the points used (robust to outliers), metres."""
+    nfev: int
+    """Residual evaluations used."""
+    success: bool
+    """least_squares reported convergence or ran its budget without a NaN."""
+
+
+def _robust(r: np.ndarray, f: float) -> np.ndarray:
+    """Map residuals so that their square is 2 f^2 (sqrt(1 + (r/f)^2) - 1) (soft-L1)."""
+    return np.sign(r) * f * np.sqrt(2.0 * (np.sqrt(1.0 + (r / f) ** 2) - 1.0))
+
+
+def _left_jacobian(w: np.ndarray) -> np.ndarray:
+    """(3, 3) left Jacobian of SO(3) at rotation vector w: d exp(w) = [J dw] exp(w)."""
+    th = float(np.linalg.norm(w))
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-8:
+        return np.eye(3) + 0.5 * W
+    return (np.eye(3) + (1 - np.cos(th)) / th**2 * W
+            + (th - np.sin(th)) / th**3 * W @ W)
+
+
+def _robust_slope(r: np.ndarray, f: float) -> np.ndarray:
+    """Derivative of ``_robust`` at r."""
+    a = np.abs(r)
+    phi = np.sqrt(2.0 * (np.sqrt(1.0 + (r / f) ** 2) - 1.0)) * f
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = a / (np.sqrt(1.0 + (r / f) ** 2) * phi)
+    return np.where(a < 1e-9 * f, 1.0, d)
+
+
+def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """At most n rows of (N, 3) points, a deterministic random subset."""
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) <= n:
+        return points
+    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
+
+
+def refine_joint(
+    class_name: str,
+    R0: np.ndarray,
+    t0: np.ndarray,
+    params0: dict[str, float],
+    points_cam: np.ndarray,
+    kp_cam: np.ndarray,
+    kp_valid: np.ndarray,
+    kp_weight: np.ndarray,
+    order: np.ndarray | None = None,
+    kp_inlier: np.ndarray | None = None,
+    prior: dict[str, float] | None = None,
+    prior_mask: np.ndarray | None = None,
+    cfg: JointConfig = JointConfig(),
+) -> JointResult:
+    """Refine pose R0 (3, 3), t0 (3,) and ``params0`` against (N, 3) camera-frame
+    points and (k, 3) lifted keypoints (observed i matched to template order[i]).
+
+    Keypoints outside ``kp_inlier`` (RANSAC outliers: mostly hidden keypoints whose
+    lifted depth is the visible surface in front of them) keep their ray and bound
+    the depth from one side only: the model keypoint may lie behind, not in front.
+    The parameter prior applies where ``prior_mask`` (P,) is True (default: none).
+    """
+    tpl = get_template(class_name)
+    names = tpl.param_names
+    lo = np.array([tpl.param_ranges[n][0] for n in names])
+    hi = np.array([tpl.param_ranges[n][1] for n in names])
+    p0 = np.clip([params0[n] for n in names], lo, hi)
+    pr = np.clip([(prior or params0)[n] for n in names], lo, hi)
+    pts = subsample(np.asarray(points_cam, np.float64), cfg.max_points, cfg.seed)
+    order = np.arange(len(kp_cam)) if order is None else np.asarray(order)
+    kv = np.flatnonzero(kp_valid)
+    obs = kp_cam[kv]
+    u = obs / np.linalg.norm(obs, axis=1, keepdims=True) if len(kv) else obs
+    wk = np.sqrt(np.asarray(kp_weight, np.float64)[kv])
+    inl = np.ones(len(kp_cam), bool) if kp_inlier is None else np.asarray(kp_inlier, bool)
+    # along the ray only confident inliers are two-sided; the rest (likely hidden: the
+    # visible surface lies in front of them) only bound the depth from the front
+    inl = inl[kv] & (np.asarray(kp_weight, np.float64)[kv] >= cfg.two_sided_min_weight)
+    n_pts, n_kp = max(len(pts), 1), max(len(kv), 1)
+    g_sdf = cfg.sdf_weight / np.sqrt(n_pts)
+    g_kp = cfg.keypoint_weight / np.sqrt(n_kp)
+    pm = np.zeros(len(names), bool) if prior_mask is None else np.asarray(prior_mask, bool)
+    g_pr = pm * cfg.prior_weight * cfg.keypoint_scale_m / cfg.prior_scale_m
+
+    def unpack(x):
+        R = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        return R, t0 + x[3:6], np.clip(x[6:], lo, hi)
+
+    s_kp, h = cfg.keypoint_scale_m, 1e-5
+    scale = [cfg.sdf_scale_m]
+    models: dict[tuple, object] = {}
+
+    def model_at(p):
+        key = tuple(np.round(p, 12))
+        if key not in models:
+            if len(models) > 8:
+                models.clear()
+            models[key] = tpl.instantiate(dict(zip(names, p.tolist(), strict=True)),
+                                          lod=cfg.lod)
+        return models[key]
+
+    def kp_res(R, t, kp_obj):
+        if not len(kv):
+            return np.zeros(0)
+        e = kp_obj[order[kv]] @ R.T + t - obs
+        along = np.sum(e * u, axis=1)
+        perp = e - along[:, None] * u
+        along = np.where(inl, cfg.along_ray_weight * along, np.minimum(along, 0.0))
+        return np.concatenate([(g_kp * wk[:, None] * _robust(perp, s_kp)).ravel(),
+                               g_kp * wk * _robust(along, s_kp)])
+
+    def residuals(x):
+        R, t, p = unpack(x)
+        model = model_at(p)
+        r_sdf = g_sdf * _robust(model.sdf((pts - t) @ R), scale[0]) if len(pts) else []
+        return np.concatenate([r_sdf, kp_res(R, t, keypoints_fast(tpl, p)), g_pr * (p - pr)])
+
+    def jacobian(x):
+        # pose columns of the point block from the SDF's spatial gradient (forward
+        # differences, no new model) and SO(3)'s left Jacobian; the rest numerically
+        R, t, p = unpack(x)
+        model = model_at(p)
+        n_r = len(pts) + 4 * len(kv) + len(names)
+        J = np.zeros((n_r, len(x)))
+        if len(pts):
+            q = (pts - t) @ R
+            s0 = model.sdf(q)
+            g = np.stack([(model.sdf(q + h * e) - s0) / h for e in np.eye(3)], axis=1)
+            g_cam = g @ R.T
+            d = g_sdf * _robust_slope(s0, scale[0])
+            J[: len(pts), 0:3] = (np.cross(g_cam, pts - t) * d[:, None]) @ _left_jacobian(x[:3])
+            J[: len(pts), 3:6] = -g_cam * d[:, None]
+        rows = slice(len(pts), len(pts) + 4 * len(kv))
+        kp_p = keypoints_fast(tpl, p)
+        k0 = kp_res(R, t, kp_p)
+        for j in range(6):
+            xj = x.copy()
+            xj[j] += h
+            Rj, tj, _ = unpack(xj)
+            J[rows, j] = (kp_res(Rj, tj, kp_p) - k0) / h
+        for j in range(len(names)):
+            pj = p.copy()
+            step = h if p[j] + h <= hi[j] else -h
+            pj[j] += step
+            mj = model_at(pj)
+            if len(pts):
+                J[: len(pts), 6 + j] = g_sdf * (
+                    _robust(mj.sdf(q), scale[0]) - _robust(s0, scale[0])) / step
+            J[rows, 6 + j] = (kp_res(R, t, keypoints_fast(tpl, pj)) - k0) / step
+            J[len(pts) + 4 * len(kv) + j, 6 + j] = g_pr[j]
+        return J
+
+    x0 = np.concatenate([np.zeros(6), p0])
+    lb = np.concatenate([np.full(6, -np.inf), lo])
+    ub = np.concatenate([np.full(6, np.inf), hi])
+    x0[6:] = np.clip(x0[6:], lo + 1e-9, hi - 1e-9)
+    x, ok, nfev, cost = x0, True, 0, float("inf")
+    for sc in (*cfg.coarse_sdf_scales_m, cfg.sdf_scale_m):  # graduated: wide basin first
+        scale[0] = sc
+        try:
+            sol = least_squares(residuals, x, jac=jacobian if cfg.analytic_pose_jacobian else
+                                "2-point", bounds=(lb, ub), method="trf", x_scale="jac",
+                                max_nfev=cfg.max_nfev, diff_step=1e-4, ftol=cfg.tol,
+                                xtol=cfg.tol, gtol=cfg.tol)
+        except ValueError:
+            x, ok, cost = x0, False, float("inf")
+            break
+        x, nfev, cost = sol.x, nfev + int(sol.nfev), float(sol.cost)
+        ok = ok and bool(np.all(np.isfinite(sol.fun)))
+    R, t, p = unpack(x)
+    pd = dict(zip(names, p.tolist(), strict=True))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    rms = med = float("nan")
+    if len(pts):
+        sdf = tpl.instantiate(pd, lod=cfg.lod).sdf((pts - t) @ R)
+        rms, med = float(np.sqrt(np.mean(sdf**2))), float(np.median(np.abs(sdf)))
+    return JointResult(T_cam_obj=T, params=pd, cost=cost, rms_sdf_m=rms, median_abs_sdf_m=med,
+                       nfev=nfev, success=ok)
+
+
+def robust_cost(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],
+                points_cam: np.ndarray, cfg: JointConfig = JointConfig()) -> float:
+    """Mean soft-L1 cost of (N, 3) points against the template at pose (R, t)."""
+    pts = subsample(np.asarray(points_cam, np.float64), cfg.max_points, cfg.seed)
+    if not len(pts):
+        return float("inf")
+    sdf = get_template(class_name).instantiate(params, lod=cfg.lod).sdf((pts - t) @ R)
+    return float(np.mean(_robust(sdf, cfg.sdf_scale_m) ** 2))

@@ -1,0 +1,162 @@
+"""Stage 4: one detection's replacing model: size, pose, joint refinement.
+
+``fit_object`` chains the steps of ``fit.size``, ``fit.pose`` and ``fit.joint``
+and turns every degenerate input into a ``Skip`` with a stated reason instead of
+an exception or an invented pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from orbitsight.catalog import get_template
+from orbitsight.errors import TemplateError
+from orbitsight.fit.joint import JointConfig, refine_joint, robust_cost
+from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
+from orbitsight.fit.size import (
+    SizeConfig,
+    cloud_param_mask,
+    size_from_cloud,
+    size_from_keypoints,
+)
+from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Everything ``fit_object`` uses."""
+
+    size: SizeConfig = field(default_factory=SizeConfig)
+    """Face-length size estimation."""
+    pose: PoseConfig = field(default_factory=PoseConfig)
+    """RANSAC over keypoint triplets and the axis-only case."""
+    joint: JointConfig = field(default_factory=JointConfig)
+    """Joint pose and size refinement."""
+    min_points: int = 20
+    """Fewest refined points with depth for a fit."""
+    model_collinear_m: float = 1e-3
+    """Template keypoints closer than this to one line fix only an axis."""
+    roll_candidates: int = 2
+    """Axis-only case: rolls (best initial cost first) refined jointly."""
+    refit_above: float = 0.02
+    """Cloud-measured sizes that move by more than this fraction at the final pose
+    trigger a second joint fit; smaller moves are just applied."""
+    max_median_m: float = 0.015
+    """A fit whose median absolute signed distance exceeds this did not converge, metres
+    (the median, as a few stray points of a neighbour must not fail a good fit)."""
+
+
+@dataclass(frozen=True)
+class Skip:
+    """A detection that gets no replacing model, and why."""
+
+    reason: str
+    """Human-readable reason, e.g. 'too few keypoints with depth (2 < 3)'."""
+    detection_index: int | None = None
+    """Index of the detection in the frame's detections, if the caller gave one."""
+
+
+def fit_object(
+    det: Detection,
+    lifted: LiftedKeypoints,
+    refined: RefinedObject,
+    T_world_cam: np.ndarray,
+    cfg: FitConfig = FitConfig(),
+    index: int = 0,
+) -> ObjectEstimate | Skip:
+    """Place the template of ``det.class_name``: ObjectEstimate, or Skip with a reason.
+
+    lifted (k, 3) and refined (N, 3) are in the left camera frame; T_world_cam is
+    the (4, 4) left camera pose; ``index`` goes to ObjectEstimate.detection.
+    """
+    try:
+        tpl = get_template(det.class_name)
+    except (TemplateError, KeyError, ValueError):
+        return Skip(f"unknown class {det.class_name!r}", index)
+    if not np.asarray(det.mask).any():
+        return Skip("empty mask", index)
+    pts = np.asarray(refined.points_cam, np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return Skip("no valid depth in mask", index)
+    if len(pts) < cfg.min_points:
+        return Skip(f"too few points with depth ({len(pts)} < {cfg.min_points})", index)
+    obs = np.asarray(lifted.points_cam, np.float64)
+    k = len(tpl.keypoint_names)
+    if obs.shape != (k, 3):
+        return Skip(f"{k} keypoints expected for {tpl.name}, got {obs.shape[0]}", index)
+    valid = np.asarray(lifted.valid, bool) & np.all(np.isfinite(obs), axis=1)
+    weight = np.where(valid, np.asarray(lifted.weight, np.float64), 0.0)
+    valid &= weight > 0
+    obs = np.where(valid[:, None], obs, 0.0)
+    n = int(valid.sum())
+    if n < 2:
+        return Skip(f"too few keypoints with depth ({n} < 3)", index)
+
+    params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
+    model_kp = tpl.keypoints_at(params)
+    model_line = second_extent(model_kp[valid]) < cfg.model_collinear_m
+    obs_line = second_extent(obs[valid]) < cfg.pose.collinear_m
+    order = np.arange(k)
+    inliers = valid
+    continuous = any(sym.kind == "continuous" for sym in tpl.symmetries)
+    if model_line and (n >= 3 or continuous):
+        starts = align_axis(model_kp, obs, valid, weight, cfg.pose)
+        if continuous:  # the roll about the line is the symmetry: one start is enough
+            starts = starts[:1]
+    elif n < 3:
+        return Skip(f"too few keypoints with depth ({n} < 3)", index)
+    elif obs_line:
+        return Skip("keypoints collinear", index)
+    else:
+        hyp = ransac_pose(tpl, model_kp, obs, valid, weight, cfg.pose)
+        if hyp is None:
+            return Skip("keypoints collinear or no consistent keypoint triplet", index)
+        order, inliers = hyp.order, hyp.inliers
+        obs_in = np.zeros_like(obs)
+        obs_in[inliers] = obs[inliers]
+        # sizes again from the inliers only, then the pose at those sizes
+        params, _ = size_from_keypoints(tpl.name, obs_in[np.argsort(order)],
+                                               inliers[np.argsort(order)],
+                                               weight[np.argsort(order)], cfg=cfg.size)
+        model_kp = tpl.keypoints_at(params)[order]
+        R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
+        starts = [(R, t)]
+
+    results = []
+    from_cloud = cloud_param_mask(tpl.name)
+    scored = sorted(starts, key=lambda s: robust_cost(tpl.name, s[0], s[1], params, pts,
+                                                      cfg.joint))
+    for R, t in scored[: max(cfg.roll_candidates, 1)]:
+        p_start = size_from_cloud(tpl.name, params, (pts - t) @ R)
+        results.append(refine_joint(tpl.name, R, t, p_start, pts, obs, valid, weight,
+                                    order=order, kp_inlier=inliers, prior=p_start,
+                                    prior_mask=from_cloud, cfg=cfg.joint))
+    best = min(results, key=lambda r: r.cost)
+    R, t = best.T_cam_obj[:3, :3], best.T_cam_obj[:3, 3]
+    p_cloud = size_from_cloud(tpl.name, best.params, (pts - t) @ R)
+    if p_cloud != best.params:  # cloud-measured sizes again, at the final pose
+        changed = max(abs(p_cloud[n] - best.params[n]) / max(abs(best.params[n]), 1e-3)
+                      for n in p_cloud)
+        if changed > cfg.refit_above:
+            best = refine_joint(tpl.name, R, t, p_cloud, pts, obs, valid, weight, order=order,
+                                kp_inlier=inliers, prior=p_cloud, prior_mask=from_cloud,
+                                cfg=cfg.joint)
+        else:
+            best = replace(best, params=p_cloud)
+    med = best.median_abs_sdf_m
+    if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
+        return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
+                    f"limit {cfg.max_median_m:.3f} m)", index)
+    T_cam_obj = best.T_cam_obj
+    T_world_obj = np.asarray(T_world_cam, np.float64) @ T_cam_obj
+    return ObjectEstimate(
+        class_name=tpl.name, category_id=int(tpl.category_id), score=float(det.score),
+        params=best.params, T_cam_obj=T_cam_obj, T_world_obj=T_world_obj, detection=index,
+        residual_m=best.rms_sdf_m,
+        extra={"keypoints_used": int(inliers.sum()), "nfev": best.nfev,
+               "median_abs_sdf_m": med,
+               "axis_only": bool(model_line)},
+    )

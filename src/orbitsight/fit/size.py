@@ -1,0 +1,180 @@
+"""Stage 4b: template parameters from face lengths between keypoints (paper, 2.8).
+
+The pairs used are derived from the template itself: the distance between
+keypoints i and j is differentiated numerically with respect to every
+parameter at mid-range, and a pair is *informative* for the parameters its
+distance depends on (oru_box c000-c100 -> L; fuel_tank lug_a-lug_b -> R, as
+2R + 0.06; handrail foot_a-foot_b -> A; pairs such as a box diagonal tie two or
+three parameters).  All informative pairs between lifted keypoints are solved
+together: a bounded robust least-squares fit of the template distances to the
+observed ones, so single-parameter pairs act as direct face lengths and mixed
+pairs add what they can.  Parameters no pair measures keep their initial value
+or are measured on the refined cloud (``size_from_cloud``: the antenna's dish
+diameter from the rim radius); the joint fit then refines all of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from orbitsight.catalog import get_template
+from orbitsight.catalog.template import Template
+
+
+@dataclass(frozen=True)
+class SizeConfig:
+    """Face-length size estimation."""
+
+    derivative_tol: float = 1e-3
+    """|d distance / d param| below this means the pair does not measure the parameter."""
+    loss_scale_m: float = 0.01
+    """Soft-L1 scale of the distance residuals, metres."""
+    min_sensitivity: float = 0.3
+    """A parameter counts as measured when the summed |d distance / d param| over the
+    pairs used reaches this."""
+
+
+@dataclass(frozen=True)
+class PairTable:
+    """Informative keypoint pairs of one template."""
+
+    pairs: np.ndarray
+    """(M, 2) int64 keypoint indices i < j."""
+    jacobian: np.ndarray
+    """(M, P) float64 d distance / d parameter at mid-range, template parameter order."""
+
+
+def _clip(tpl: Template, values: np.ndarray) -> dict[str, float]:
+    lo, hi = np.array([tpl.param_ranges[n] for n in tpl.param_names]).T
+    return {n: float(v) for n, v in zip(tpl.param_names, np.clip(values, lo, hi), strict=True)}
+
+
+@lru_cache(maxsize=32)
+def keypoint_basis(class_name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(k, 3) offset and (P, k, 3) slopes when the template's keypoints are affine in
+    its parameters (every catalog class: positions such as C/2 + R + 0.06), checked
+    at a second point; None otherwise (then ``keypoints_at`` is used)."""
+    tpl = get_template(class_name)
+    names = tpl.param_names
+    x0 = np.array([tpl.default_params()[n] for n in names])
+    k0 = tpl.keypoints_at(dict(zip(names, x0, strict=True)))
+    slopes = []
+    for q in range(len(names)):
+        x = x0.copy()
+        x[q] += 0.01
+        slopes.append((tpl.keypoints_at(dict(zip(names, x, strict=True))) - k0) / 0.01)
+    S = np.array(slopes).reshape(len(names), *k0.shape)
+    offset = k0 - np.tensordot(x0, S, axes=1)
+    lo, hi = np.array([tpl.param_ranges[n] for n in names]).T
+    x1 = lo + 0.3 * (hi - lo)
+    if not np.allclose(offset + np.tensordot(x1, S, axes=1),
+                       tpl.keypoints_at(dict(zip(names, x1, strict=True))), atol=1e-9):
+        return None
+    return offset, S
+
+
+def keypoints_fast(tpl: Template, values: np.ndarray) -> np.ndarray:
+    """(k, 3) template keypoints at parameter vector (P,) (template order), object frame."""
+    basis = keypoint_basis(tpl.name)
+    if basis is None:
+        return tpl.keypoints_at(_clip(tpl, values))
+    return basis[0] + np.tensordot(np.asarray(values, np.float64), basis[1], axes=1)
+
+
+def _pair_distances(tpl: Template, values: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    kp = keypoints_fast(tpl, values)
+    return np.linalg.norm(kp[pairs[:, 0]] - kp[pairs[:, 1]], axis=1)
+
+
+@lru_cache(maxsize=32)
+def pair_table(class_name: str, derivative_tol: float = 1e-3) -> PairTable:
+    """The informative pairs of ``class_name`` (cached)."""
+    tpl = get_template(class_name)
+    k = len(tpl.keypoint_names)
+    ii, jj = np.triu_indices(k, 1)
+    allp = np.stack([ii, jj], axis=1)
+    x0 = np.array([tpl.default_params()[n] for n in tpl.param_names])
+    d0 = _pair_distances(tpl, x0, allp)
+    J = np.zeros((len(allp), len(x0)))
+    for q in range(len(x0)):
+        x = x0.copy()
+        x[q] += 1e-4
+        J[:, q] = (_pair_distances(tpl, x, allp) - d0) / 1e-4
+    keep = np.abs(J).max(axis=1) > derivative_tol
+    return PairTable(pairs=allp[keep], jacobian=J[keep])
+
+
+def size_from_keypoints(
+    class_name: str,
+    points: np.ndarray,
+    valid: np.ndarray,
+    weight: np.ndarray,
+    init: dict[str, float] | None = None,
+    cfg: SizeConfig = SizeConfig(),
+) -> tuple[dict[str, float], np.ndarray]:
+    """Parameters from lifted keypoint distances.
+
+    points (k, 3) any frame (distances only), valid (k,) bool, weight (k,).
+    Returns (params clipped to the catalog ranges, (P,) bool measured) in the
+    template's parameter order; unmeasured parameters keep ``init`` (default:
+    mid-range).
+    """
+    tpl = get_template(class_name)
+    table = pair_table(tpl.name, cfg.derivative_tol)
+    init = dict(init or tpl.default_params())
+    x0 = np.array([init[n] for n in tpl.param_names], np.float64)
+    use = valid[table.pairs[:, 0]] & valid[table.pairs[:, 1]]
+    measured = np.abs(table.jacobian[use]).sum(axis=0) >= cfg.min_sensitivity
+    if not measured.any():
+        return _clip(tpl, x0), measured
+    pairs = table.pairs[use]
+    d_obs = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    w = np.sqrt(weight[pairs[:, 0]] * weight[pairs[:, 1]])
+    lo, hi = np.array([tpl.param_ranges[n] for n in tpl.param_names]).T
+    free = np.flatnonzero(measured)
+
+    def res(xf):
+        x = x0.copy()
+        x[free] = xf
+        return w * (_pair_distances(tpl, x, pairs) - d_obs)
+
+    sol = least_squares(res, np.clip(x0[free], lo[free], hi[free]), bounds=(lo[free], hi[free]),
+                        loss="soft_l1", f_scale=cfg.loss_scale_m, max_nfev=50)
+    x = x0.copy()
+    x[free] = sol.x
+    return _clip(tpl, x), measured
+
+
+CLOUD_PARAMS: dict[str, tuple[str, ...]] = {"antenna_dish": ("D",)}
+"""Parameters measured on the refined cloud rather than from keypoint pairs."""
+
+
+def cloud_param_mask(class_name: str) -> np.ndarray:
+    """(P,) bool: the parameters ``size_from_cloud`` measures, template order."""
+    tpl = get_template(class_name)
+    return np.array([n in CLOUD_PARAMS.get(tpl.name, ()) for n in tpl.param_names])
+
+
+def size_from_cloud(
+    class_name: str,
+    params: dict[str, float],
+    points_obj: np.ndarray,
+) -> dict[str, float]:
+    """Parameters that keypoints cannot measure (``CLOUD_PARAMS``), from (N, 3)
+    refined points in the object frame at the current pose.  Today: antenna_dish
+    D = twice the rim radius (98th percentile of the dish points' distance from the
+    boresight)."""
+    tpl = get_template(class_name)
+    out = dict(params)
+    if tpl.name == "antenna_dish" and len(points_obj) >= 10:
+        D = params["D"]
+        rho = np.linalg.norm(points_obj[:, :2], axis=1)
+        on_dish = (points_obj[:, 2] > -0.02) & (points_obj[:, 2] < 0.15 * D + 0.05) & (rho > 0.05)
+        if on_dish.sum() >= 10:
+            lo, hi = tpl.param_ranges["D"]
+            out["D"] = float(np.clip(2 * np.quantile(rho[on_dish], 0.98), lo, hi))
+    return out

@@ -1,0 +1,263 @@
+"""Stage 3b: 3-D min-cut refinement of a detection's mask (paper, section 2.6).
+
+After PCL's ``MinCutSegmentation``: the valid points of the *dilated* mask form
+a k-nearest-neighbour graph; each edge of length l costs exp(-(l / sigma)^2) to
+cut (smoothing); seeds (the confident lifted keypoints and the core of the
+eroded mask that is 3-D connected to them) are tied to the source
+(foreground); other mask nodes get a weaker source capacity, higher where they
+are 3-D connected to the keypoints; every node pays a background penalty that
+grows with its distance from the nearest seed over a radius r.
+
+Distance for the background penalty
+-----------------------------------
+PCL measures it in the cloud's x-y plane ("horizontal radius"), which assumes a
+cloud with z up, where an object's footprint is horizontal.  In the camera frame
+the analogue of the footprint is the object's extent *across* the line of
+sight, so by default the distance is measured perpendicular to the mean viewing
+ray of the seeds (in the plane orthogonal to it).  Full 3-D distance
+(``penalty_distance='3d'``) penalises the object's own faces that recede from
+the camera (laterally near the seeds, far in depth, where the stereo error also
+grows with Z^2): measured on 6-px eroded masks it recovers less (IoU 0.85 vs 0.92
+for a box).  Separation in depth is the smoothing term's job (a depth step is a
+long, cheap edge).  The distance is to the nearest seed, not to the seeds'
+centroid, because the seeds are spread over the whole object.
+
+The graph is built on a pixel-stride subsample of the region (the stride grows
+to keep about ``max_nodes`` nodes); every region pixel then takes the label of
+the nearest in depth of the four graph nodes around it.  Pixels without depth
+stay foreground only inside the detector's mask and inside a morphological
+closing of the refined foreground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import maxflow
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from orbitsight.catalog import get_template
+from orbitsight.errors import TemplateError
+from orbitsight.structures import DepthFrame, Detection, LiftedKeypoints, RefinedObject
+
+
+@dataclass(frozen=True)
+class MinCutConfig:
+    """Graph and costs of the min-cut refinement."""
+
+    dilate_px: int = 12
+    """The region searched is the detector's mask dilated by this many pixels."""
+    erode_px: int = 10
+    """The mask core that seeds the foreground is the mask eroded by this many pixels."""
+    core_depth_margin_m: float = 0.05
+    """Core pixels must lie within the lifted keypoints' depth span plus this margin
+    plus half the class's largest size (a loose mask's background is cut off)."""
+    stride_px: int = 2
+    """Smallest pixel stride of the graph nodes (the region is labelled at full resolution)."""
+    max_nodes: int = 1500
+    """The stride grows until the graph has at most about this many nodes."""
+    k_neighbors: int = 8
+    """Neighbours per node in the kNN graph."""
+    sigma_factor: float = 1.5
+    """Smoothing sigma as a multiple of the median nearest-neighbour distance."""
+    sigma_m: float | None = None
+    """Fixed smoothing sigma in metres; None means ``sigma_factor`` times spacing."""
+    radius_m: float = 0.1
+    """Background radius r: penalty = background_weight * d / r."""
+    penalty_distance: str = "lateral"
+    """'3d': distance to the nearest seed; 'lateral': the same across the mean
+    viewing ray (PCL's x-y plane transposed to the camera frame)."""
+    background_weight: float = 1.0
+    """Scale of the background penalty (sink capacity)."""
+    source_weight: float = 0.2
+    """Foreground capacity of non-seed nodes inside the detector's mask that are not
+    3-D connected to the seeded keypoints (a loose mask on another surface)."""
+    linked_weight: float = 1.0
+    """Foreground capacity of non-seed mask nodes 3-D connected to the keypoints."""
+    seed_weight: float = 1e3
+    """Foreground capacity of seeds (effectively hard)."""
+    seed_min_weight: float = 0.5
+    """Lifted keypoints at least this confident pick the seeded components (hidden
+    keypoints, predicted with low p, may sit on the surface in front or behind)."""
+    link_sigmas: float = 3.0
+    """Edges shorter than this many sigmas connect the core to the keypoints."""
+    fill_px: int = 3
+    """Half size of the closing that lets depth-less pixels inside the mask stay foreground."""
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+@lru_cache(maxsize=16)
+def _template_size(class_name: str) -> float:
+    """Bounding-box diagonal of the class at its largest parameters, lod 0, metres."""
+    tpl = get_template(class_name)
+    big = {n: hi for n, (_, hi) in tpl.param_ranges.items()}
+    b = tpl.instantiate(big, lod=0).bounds
+    return float(np.linalg.norm(b[1] - b[0]))
+
+
+def _class_size(class_name: str, lifted_points: np.ndarray) -> float:
+    """The object's largest possible size; the keypoints' spread for unknown classes."""
+    try:
+        return _template_size(class_name)
+    except (TemplateError, KeyError, ValueError):
+        return float(np.linalg.norm(lifted_points.max(axis=0) - lifted_points.min(axis=0)))
+
+
+def _empty(shape) -> RefinedObject:
+    return RefinedObject(mask=np.zeros(shape, bool), points_cam=np.zeros((0, 3)))
+
+
+def refine_mask(
+    det: Detection,
+    depth: DepthFrame,
+    lifted: LiftedKeypoints,
+    cfg: MinCutConfig = MinCutConfig(),
+) -> RefinedObject:
+    """Min-cut refinement of ``det.mask`` (H, W) on ``depth`` (left camera).
+
+    Returns the refined (H, W) bool mask and the (N, 3) float64 camera-frame
+    points of its pixels with depth.  An empty mask or a region without depth
+    gives an empty RefinedObject (the fitting stage skips it with a reason).
+    """
+    mask = np.asarray(det.mask, bool)
+    h, w = depth.depth.shape
+    if mask.shape != (h, w):
+        raise ValueError(f"mask shape {mask.shape} differs from depth shape {(h, w)}")
+    if not mask.any():
+        return _empty((h, w))
+    # everything below runs on the mask's bounding box plus the dilation margin
+    ys, xs = np.nonzero(mask)
+    m = cfg.dilate_px + cfg.fill_px + 2
+    Y0, Y1 = max(ys.min() - m, 0), min(ys.max() + m + 1, h)
+    X0, X1 = max(xs.min() - m, 0), min(xs.max() + m + 1, w)
+    lp = lifted.points_cam[lifted.valid] if lifted is not None else np.zeros((0, 3))
+    lw = lifted.weight[lifted.valid] if lifted is not None else np.zeros(0)
+    win = _refine_window(mask[Y0:Y1, X0:X1], depth.depth[Y0:Y1, X0:X1],
+                         depth.points_cam[Y0:Y1, X0:X1], det.class_name, lp, lw, cfg)
+    if win is None:
+        return _empty((h, w))
+    refined = np.zeros((h, w), bool)
+    refined[Y0:Y1, X0:X1] = win[0]
+    return RefinedObject(mask=refined, points_cam=win[1])
+
+
+def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
+    """The min-cut on one window: (refined mask, (N, 3) points) or None if no depth."""
+    h, w = mask.shape
+    valid = np.isfinite(zimg) & (zimg > 0)
+    m8 = mask.astype(np.uint8)
+    region = cv2.dilate(m8, _disk(cfg.dilate_px)).astype(bool)
+    # the core: eroded by erode_px, or by half the mask's thickness where it is thin
+    inset = cv2.distanceTransform(np.pad(m8, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    core = inset > min(float(cfg.erode_px), 0.5 * float(inset.max()))
+    if len(lp):
+        half = 0.5 * _class_size(class_name, lp)
+        zlo = lp[:, 2].min() - half
+        zhi = lp[:, 2].max() + half
+        with np.errstate(invalid="ignore"):
+            core &= (zimg >= zlo - cfg.core_depth_margin_m) & (
+                zimg <= zhi + cfg.core_depth_margin_m)
+    ys, xs = np.nonzero(region)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    n_valid = int((region[y0:y1, x0:x1] & valid[y0:y1, x0:x1]).sum())
+    s = max(cfg.stride_px, int(np.ceil(np.sqrt(n_valid / cfg.max_nodes))))
+    # graph nodes: the valid region pixels on the stride grid of the bounding box
+    gv, gu = np.mgrid[y0:y1:s, x0:x1:s]
+    node_ok = region[gv, gu] & valid[gv, gu]
+    if node_ok.sum() < 2:
+        if not (mask & valid).any():
+            return None
+        return mask & valid, points[mask & valid].astype(np.float64)
+    nv, nu = gv[node_ok], gu[node_ok]
+    P = points[nv, nu].astype(np.float64)
+    n = len(P)
+    tree = cKDTree(P)
+    kk = min(cfg.k_neighbors + 1, n)
+    dist, idx = tree.query(P, k=kk)
+    dist, idx = dist[:, 1:], idx[:, 1:]
+    sigma = cfg.sigma_m if cfg.sigma_m is not None else cfg.sigma_factor * max(
+        float(np.median(dist[:, 0])), 1e-6)
+    src = np.repeat(np.arange(n), kk - 1)
+    dst = idx.ravel()
+    a, b = np.minimum(src, dst), np.maximum(src, dst)
+    key = np.unique((a * n + b)[a != b])  # kNN is not symmetric: one edge per pair
+    pair = np.stack([key // n, key % n], axis=1)
+    lengths = np.linalg.norm(P[pair[:, 0]] - P[pair[:, 1]], axis=1)
+    cap = np.exp(-((lengths / sigma) ** 2))
+
+    # seeds: core nodes 3-D connected (edges shorter than link_sigmas * sigma) to a
+    # confident lifted keypoint, so a core that a loose mask spreads onto a surface
+    # behind does not seed it; the keypoints' own nodes are seeds too
+    core_n = core[nv, nu]
+    seed = core_n.copy()
+    linked = np.ones(n, bool)
+    if len(lp):
+        conf = lw >= cfg.seed_min_weight
+        lq = lp[conf] if conf.any() else lp
+        d_kp, i_kp = tree.query(lq, k=1)
+        i_kp = i_kp[d_kp < cfg.core_depth_margin_m]
+        if len(i_kp):
+            short = lengths < cfg.link_sigmas * sigma
+            graph = coo_matrix((np.ones(short.sum()), (pair[short, 0], pair[short, 1])),
+                               shape=(n, n))
+            _, comp = connected_components(graph, directed=False)
+            linked = np.isin(comp, comp[i_kp])
+            seed = core_n & linked
+            seed[i_kp] = True
+    if not seed.any():
+        seed = core_n if core_n.any() else mask[nv, nu]
+
+    # background penalty: distance to the nearest seed across the mean viewing ray
+    if cfg.penalty_distance == "lateral":
+        ray = P[seed].mean(axis=0)
+        ray /= np.linalg.norm(ray)
+        Q = P @ (np.eye(3) - np.outer(ray, ray)).T
+    elif cfg.penalty_distance == "3d":
+        Q = P
+    else:
+        raise ValueError(f"penalty_distance must be '3d' or 'lateral', got "
+                         f"{cfg.penalty_distance!r}")
+    d_seed, _ = cKDTree(Q[seed]).query(Q, k=1)
+    sink = cfg.background_weight * d_seed / cfg.radius_m
+    source = np.where(mask[nv, nu], np.where(linked, cfg.linked_weight, cfg.source_weight), 0.0)
+    source[seed] = cfg.seed_weight
+    sink[seed] = 0.0
+
+    g = maxflow.Graph[float](n, len(pair))
+    nodes = g.add_nodes(n)
+    g.add_edges(nodes[pair[:, 0]], nodes[pair[:, 1]], cap, cap)
+    g.add_grid_tedges(nodes, source, sink)
+    g.maxflow()
+    fg_node = ~g.get_grid_segments(nodes)  # True = source side
+
+    # label every region pixel by the nearest in depth of the 4 surrounding nodes
+    node_label = np.full(gv.shape, -1, np.int8)
+    node_label[node_ok] = fg_node
+    ry, rx = np.nonzero(region[y0:y1, x0:x1] & valid[y0:y1, x0:x1])
+    ry, rx = ry + y0, rx + x0
+    zp = zimg[ry, rx]
+    best = np.full(len(ry), np.inf)
+    lab = np.zeros(len(ry), bool)
+    gh, gw = gv.shape
+    by, bx = (ry - y0) // s, (rx - x0) // s
+    for dy in (0, 1):
+        for dx in (0, 1):
+            iy, ix = np.minimum(by + dy, gh - 1), np.minimum(bx + dx, gw - 1)
+            nl = node_label[iy, ix]
+            d = np.where(nl >= 0, np.abs(zimg[gv[iy, ix], gu[iy, ix]] - zp), np.inf)
+            better = d < best
+            best[better] = d[better]
+            lab[better] = nl[better] == 1
+    fg_valid = np.zeros((h, w), bool)
+    fg_valid[ry[lab], rx[lab]] = True
+    closed = cv2.morphologyEx(fg_valid.astype(np.uint8), cv2.MORPH_CLOSE,
+                              _disk(cfg.fill_px)).astype(bool)
+    return fg_valid | (closed & mask & ~valid), points[fg_valid].astype(np.float64)

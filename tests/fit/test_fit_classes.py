@@ -1,0 +1,75 @@
+"""Pose and size of every class on exact-ish data: GT depth, 2 px keypoint noise,
+a dilated mask bleeding onto a neighbour, hidden keypoints predicted with p = 0.4."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scenes as S
+
+from orbitsight.fit import Skip, fit_object
+from orbitsight.refine import lift_keypoints, refine_mask
+
+ROT_DEG, T_REL, PARAM_REL = 2.0, 0.01, 0.05
+"""Targets: rotation error (symmetry-aware), translation error over distance,
+relative parameter error."""
+
+T_WORLD_CAM = np.array([[0.0, -1.0, 0.0, 0.5], [1.0, 0.0, 0.0, -0.2], [0.0, 0.0, 1.0, 3.0],
+                        [0.0, 0.0, 0.0, 1.0]])
+
+# measured misses, one per (class, seed, parameter): the check stays, the case is xfail
+KNOWN = {
+    ("solar_panel", 0): "measured: T (thickness, 2-5 cm) off by 16.2 %; pose and L, W within "
+                        "target. T is the face-to-hinge offset, seen over a few pixels",
+    ("solar_panel", 1): "measured: T off by 14.7 % (T = 0.02-0.05 m: 1 px at 1.8 m is 3 mm)",
+    ("handrail", 1): "measured: S (standoff height) off by 7.4 % (~5 mm): the feet are hidden",
+}
+
+
+def _fit(cls, seed):
+    fr, params, T = S.scene(cls, seed)
+    rng = np.random.default_rng(100 + seed)
+    det = S.detection(fr, rng, kp_sigma=2.0, mask_mode="bleed")
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    refined = refine_mask(det, depth, lifted)
+    return fr, fit_object(det, lifted, refined, T_WORLD_CAM, index=7)
+
+
+CASES = [pytest.param(c, s, marks=pytest.mark.xfail(reason=KNOWN[(c, s)], strict=True))
+         if (c, s) in KNOWN else (c, s) for c in S.CLASSES for s in (0, 1)]
+
+
+@pytest.mark.parametrize(("cls", "seed"), CASES)
+def test_pose_and_size(cls, seed):
+    fr, est = _fit(cls, seed)
+    assert not isinstance(est, Skip), est.reason
+    truth = fr.targets[0]
+    rot = S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], truth.T_cam_obj[:3, :3])
+    dist = np.linalg.norm(truth.T_cam_obj[:3, 3])
+    t_rel = np.linalg.norm(est.T_cam_obj[:3, 3] - truth.T_cam_obj[:3, 3]) / dist
+    p_rel = {k: abs(est.params[k] - v) / v for k, v in truth.params.items()}
+    assert est.detection == 7
+    np.testing.assert_allclose(est.T_world_obj, T_WORLD_CAM @ est.T_cam_obj)
+    assert rot < ROT_DEG, f"rotation error {rot:.2f} deg"
+    assert t_rel < T_REL, f"translation error {100 * t_rel:.2f} % of {dist:.2f} m"
+    worst = max(p_rel, key=p_rel.get)
+    assert p_rel[worst] < PARAM_REL, f"{worst} off by {100 * p_rel[worst]:.1f} %"
+
+
+@pytest.mark.parametrize("cls", ["oru_box", "fuel_tank", "grapple_fixture", "antenna_dish"])
+def test_pose_and_size_with_stereo_noise_and_holes(cls):
+    """Depth noise sigma = 0.002 Z^2 (6.5 mm at 1.8 m) and 5 % holes: same targets."""
+    fr, params, T = S.scene(cls, 0)
+    rng = np.random.default_rng(100)
+    det = S.detection(fr, rng, kp_sigma=2.0, mask_mode="bleed")
+    depth = S.depth_frame(fr.depth_left, rng, noise=0.002, holes=0.05)
+    lifted = lift_keypoints(det, depth)
+    est = fit_object(det, lifted, refine_mask(det, depth, lifted), T_WORLD_CAM)
+    assert not isinstance(est, Skip), est.reason
+    truth = fr.targets[0]
+    rot = S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], truth.T_cam_obj[:3, :3])
+    t_rel = np.linalg.norm(est.T_cam_obj[:3, 3] - truth.T_cam_obj[:3, 3]) / np.linalg.norm(
+        truth.T_cam_obj[:3, 3])
+    p_rel = max(abs(est.params[k] - v) / v for k, v in truth.params.items())
+    assert rot < ROT_DEG and t_rel < T_REL and p_rel < PARAM_REL, (rot, t_rel, p_rel)

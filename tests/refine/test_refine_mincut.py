@@ -1,0 +1,68 @@
+"""Min-cut refinement: degraded masks get better, clean masks stay, degenerate inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scenes as S
+
+from orbitsight.refine import lift_keypoints, refine_mask
+from orbitsight.structures import DepthFrame, Detection
+
+
+def _run(cls, seed, mode):
+    fr, _, _ = S.scene(cls, seed)
+    det = S.detection(fr, np.random.default_rng(seed), mask_mode=mode)
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    return fr, det, refine_mask(det, depth, lifted)
+
+
+@pytest.mark.parametrize("cls", S.CLASSES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bleeding_mask_gets_better(cls, seed):
+    fr, det, ref = _run(cls, seed, "bleed")
+    true = fr.instances_left == 1
+    before, after = S.iou(det.mask, true), S.iou(ref.mask, true)
+    assert after > before + 0.05 and after > 0.95, (before, after)
+    assert len(ref.points_cam) == int((ref.mask & np.isfinite(fr.depth_left)
+                                       & (fr.depth_left > 0)).sum())
+
+
+@pytest.mark.parametrize("cls", S.CLASSES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_clean_mask_is_kept(cls, seed):
+    fr, det, ref = _run(cls, seed, "clean")
+    true = fr.instances_left == 1
+    assert S.iou(ref.mask, true) >= S.iou(det.mask, true) - 0.01
+
+
+@pytest.mark.parametrize("cls", ["oru_box", "solar_panel", "fuel_tank"])
+def test_eroded_and_shifted_masks_get_better(cls):
+    for mode in ("erode", "shift"):
+        fr, det, ref = _run(cls, 0, mode)
+        true = fr.instances_left == 1
+        assert S.iou(ref.mask, true) > S.iou(det.mask, true), mode
+
+
+def test_noisy_depth_with_holes_still_improves():
+    fr, _, _ = S.scene("oru_box", 1)
+    rng = np.random.default_rng(3)
+    det = S.detection(fr, rng, mask_mode="bleed")
+    depth = S.depth_frame(fr.depth_left, rng, noise=0.002, holes=0.05)
+    ref = refine_mask(det, depth, lift_keypoints(det, depth))
+    true = fr.instances_left == 1
+    assert S.iou(ref.mask, true) > S.iou(det.mask, true) + 0.05
+
+
+def test_empty_mask_and_no_depth_give_empty_result():
+    fr, det, _ = _run("handrail", 0, "clean")
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    empty = Detection(6, "handrail", 1.0, np.zeros_like(det.mask), det.keypoints)
+    ref = refine_mask(empty, depth, lifted)
+    assert not ref.mask.any() and ref.points_cam.shape == (0, 3)
+    nan = np.full(depth.depth.shape, np.nan, np.float32)
+    blind = DepthFrame(depth=nan, points_cam=np.full((*nan.shape, 3), np.nan, np.float32))
+    ref = refine_mask(det, blind, lift_keypoints(det, blind))
+    assert not ref.mask.any() and ref.points_cam.shape == (0, 3)
