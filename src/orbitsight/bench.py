@@ -58,9 +58,16 @@ def bench_generation(frames: int = 20) -> str:
     return "\n".join(lines)
 
 
+def bench_depth_stage(frames: int = 20) -> str:
+    from orbitsight.stereo.bench import bench_depth
+
+    return bench_depth(frames=min(frames, 5))
+
+
 BENCHMARKS = {
     "Synthetic recording generation (640x480, both views + ground truth, "
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
+    "Stage 1, stereo depth (640x480, median ms per frame)": bench_depth_stage,
 }
 
 

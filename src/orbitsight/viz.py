@@ -74,3 +74,37 @@ def contact_sheet(recording: str | Path, out_png: str | Path, n: int = 6,
     sheet = np.concatenate(rows, axis=0)
     write_png_atomic(Path(out_png), sheet)
     return Path(out_png)
+
+
+def draw_estimates(image: np.ndarray, objects: list[dict], K: np.ndarray,
+                   dist: np.ndarray, lod: int = 1) -> np.ndarray:
+    """Outline each fitted replacing model (a frames.jsonl ``objects`` list) on RGB.
+
+    The model at ``lod`` is projected through the left camera; its silhouette is
+    drawn in the class colour and its keypoints as white dots.
+    """
+    from orbitsight.camera import project, transform_points
+    from orbitsight.catalog import get_template
+
+    out = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    h, w = out.shape[:2]
+    for obj in objects:
+        tpl = get_template(obj["class"])
+        model = tpl.instantiate(obj["params"], lod=lod)
+        T = np.asarray(obj["T_cam_obj"], dtype=np.float64)
+        mesh = model.mesh()
+        v_cam = transform_points(T, np.asarray(mesh.vertices))
+        if np.any(v_cam[:, 2] <= 0.05):
+            continue  # behind or at the camera: no meaningful outline
+        uv = project(K, dist, v_cam)
+        sil = np.zeros((h, w), np.uint8)
+        tris = np.round(uv[np.asarray(mesh.faces)] * 4).astype(np.int32)  # 2 bits sub-pixel
+        cv2.fillPoly(sil, list(tris), 1, lineType=cv2.LINE_8, shift=2)
+        contours, _ = cv2.findContours(sil, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        colour = CLASS_COLOURS.get(tpl.category_id, (255, 255, 255))
+        cv2.drawContours(out, contours, -1, colour, 2, cv2.LINE_AA)
+        kp = project(K, dist, transform_points(T, model.keypoints))
+        for x, y in kp:
+            if np.isfinite(x) and 0 <= x < w and 0 <= y < h:
+                cv2.circle(out, (round(x), round(y)), 2, (255, 255, 255), -1, cv2.LINE_AA)
+    return out

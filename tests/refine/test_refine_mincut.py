@@ -66,3 +66,17 @@ def test_empty_mask_and_no_depth_give_empty_result():
     blind = DepthFrame(depth=nan, points_cam=np.full((*nan.shape, 3), np.nan, np.float32))
     ref = refine_mask(det, blind, lift_keypoints(det, blind))
     assert not ref.mask.any() and ref.points_cam.shape == (0, 3)
+
+
+def test_mask_without_depth_inside_a_valid_neighbourhood_is_empty():
+    # depth everywhere except on the object (e.g. a textureless part): no seed exists
+    z = np.full((40, 60), 1.5, np.float32)
+    v, u = np.mgrid[0:40, 0:60].astype(np.float32)
+    mask = np.zeros((40, 60), bool)
+    mask[10:30, 20:40] = True
+    z[mask] = np.nan
+    pts = np.stack([(u - 30) * z / 500, (v - 20) * z / 500, z], axis=-1)
+    depth = DepthFrame(depth=z, points_cam=pts)
+    det = Detection(4, "grapple_fixture", 1.0, mask, np.zeros((6, 3)))
+    ref = refine_mask(det, depth, lift_keypoints(det, depth))
+    assert not ref.mask.any() and ref.points_cam.shape == (0, 3)

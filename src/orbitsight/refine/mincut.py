@@ -88,6 +88,10 @@ class MinCutConfig:
     """Edges shorter than this many sigmas connect the core to the keypoints."""
     fill_px: int = 3
     """Half size of the closing that lets depth-less pixels inside the mask stay foreground."""
+    sparse_density: float = 0.5
+    """Where fewer than this fraction of the mask's pixels have depth (textureless
+    surfaces give stereo little to match), the mask's pixels without depth keep
+    their 2-D label: the cut only decides where there is 3-D evidence."""
 
 
 def _disk(r: int) -> np.ndarray:
@@ -214,6 +218,11 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
             seed[i_kp] = True
     if not seed.any():
         seed = core_n if core_n.any() else mask[nv, nu]
+    if not seed.any():
+        # no node with depth lies on the mask (a textureless object, or a sliver
+        # between grid nodes): nothing anchors the cut, so the mask is kept as it is
+        keep = mask & valid
+        return (keep, points[keep].astype(np.float64)) if keep.any() else None
 
     # background penalty: distance to the nearest seed across the mean viewing ray
     if cfg.penalty_distance == "lateral":
@@ -260,4 +269,6 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
     fg_valid[ry[lab], rx[lab]] = True
     closed = cv2.morphologyEx(fg_valid.astype(np.uint8), cv2.MORPH_CLOSE,
                               _disk(cfg.fill_px)).astype(bool)
-    return fg_valid | (closed & mask & ~valid), points[fg_valid].astype(np.float64)
+    density = (mask & valid).sum() / max(int(mask.sum()), 1)
+    keep_2d = mask & ~valid if density < cfg.sparse_density else closed & mask & ~valid
+    return fg_valid | keep_2d, points[fg_valid].astype(np.float64)

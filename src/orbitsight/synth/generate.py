@@ -9,8 +9,10 @@ Rerunning the same command resumes: frames whose ground truth exists are kept
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
+import os
 import shutil
 import sys
 from dataclasses import asdict, dataclass, field
@@ -123,6 +125,31 @@ def _init_worker(scene, rig: Rig, root: str, depth: bool) -> None:
     _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
 
 
+@contextlib.contextmanager
+def _worker_env(workers: int):
+    """Environment for spawned workers: the cores shared out, no nested BLAS threads.
+
+    Each worker ray-casts with cores // workers threads; oversubscribing two
+    cores with 2 x 2 threads measured slower than 2 x 1.
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    env = {
+        "ORBITSIGHT_RAY_THREADS": str(max(1, (cores or 1) // workers)),
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+    }
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _render_one(frame: int) -> int:
     from orbitsight.synth.render import render_frame
 
@@ -182,7 +209,7 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
         else:
             ctx = mp.get_context("spawn")
             init_args = (scene, rig, str(partial), opts.depth)
-            with ctx.Pool(opts.workers, _init_worker, init_args) as pool:
+            with _worker_env(opts.workers), ctx.Pool(opts.workers, _init_worker, init_args) as pool:
                 for _ in pool.imap_unordered(_render_one, todo):
                     bar.update()
     finally:

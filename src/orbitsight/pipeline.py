@@ -1,0 +1,124 @@
+"""One frame through the stages, and a recording through the frames.
+
+This is the only module that knows the order of the method's stages:
+depth (1) -> detection (2) -> keypoint lifting and min-cut refinement (3) ->
+pose and size of the replacing model (4).  The map (5) comes later.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from orbitsight.errors import OrbitsightError
+from orbitsight.fit import FitConfig, Skip, fit_object
+from orbitsight.io.recording import Recording, frame_name
+from orbitsight.io.results import ResultsWriter, detection_result, object_record
+from orbitsight.refine import LiftConfig, MinCutConfig, lift_keypoints, refine_mask
+from orbitsight.stereo import StereoConfig, depth_for_frame
+from orbitsight.structures import Detection, ObjectEstimate
+
+#: At most this many of each object's refined points are kept in points/ (for the
+#: baselines of `orbitsight eval`).
+POINTS_KEPT = 2000
+
+Detector = Callable[[int, np.ndarray], list[Detection]]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Configuration of every stage."""
+
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    """Stage 1: rectification and semi-global matching."""
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    """Stage 3: keypoints onto the depth map."""
+    mincut: MinCutConfig = field(default_factory=MinCutConfig)
+    """Stage 3: 3-D min-cut refinement of the masks."""
+    fit: FitConfig = field(default_factory=FitConfig)
+    """Stage 4: pose and parameters of the replacing models."""
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    frame: int
+    detections: list[dict]
+    """COCO results entries, final (refined) masks."""
+    objects: list[ObjectEstimate]
+    skipped: list[dict]
+    """{"detection": i, "reason": str} for detections without a 3-D estimate."""
+    timing_ms: dict[str, float]
+    points: dict[int, np.ndarray]
+    """Detection index -> (N, 3) float32 refined points, left camera frame."""
+
+
+def process_frame(rec: Recording, frame: int, detector: Detector,
+                  cfg: PipelineConfig = PipelineConfig()) -> FrameResult:
+    """Run stages 1–4 on one frame of ``rec``."""
+    timing = {"depth": 0.0, "network": 0.0, "refine": 0.0, "fit": 0.0}
+    t0 = time.perf_counter()
+    depth = depth_for_frame(rec, frame, cfg.stereo)
+    t1 = time.perf_counter()
+    left = rec.left(frame)
+    dets = detector(frame, left)
+    t2 = time.perf_counter()
+    timing["depth"] = (t1 - t0) * 1e3
+    timing["network"] = (t2 - t1) * 1e3
+    T_world_cam = rec.T_world_cam(frame)
+    results, objects, skipped, points = [], [], [], {}
+    for i, det in enumerate(dets):
+        ta = time.perf_counter()
+        final_mask = det.mask
+        outcome: ObjectEstimate | Skip
+        if not det.mask.any():
+            outcome = Skip("empty mask", i)
+        else:
+            lifted = lift_keypoints(det, depth, cfg.lift, K=rec.rig.K_left, dist=rec.rig.dist_left)
+            refined = refine_mask(det, depth, lifted, cfg.mincut)
+            if refined.mask.any():
+                final_mask = refined.mask
+            tb = time.perf_counter()
+            timing["refine"] += (tb - ta) * 1e3
+            ta = tb
+            outcome = fit_object(det, lifted, refined, T_world_cam, cfg.fit, index=i)
+            if len(refined.points_cam):
+                step = max(1, len(refined.points_cam) // POINTS_KEPT)
+                points[i] = refined.points_cam[::step].astype(np.float32)
+        timing["fit"] += (time.perf_counter() - ta) * 1e3
+        results.append(detection_result(det, frame, final_mask))
+        if isinstance(outcome, Skip):
+            skipped.append({"detection": i, "reason": outcome.reason})
+        else:
+            objects.append(outcome)
+    return FrameResult(frame, results, objects, skipped, timing, points)
+
+
+def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
+                  cfg: PipelineConfig = PipelineConfig(), frames: list[int] | None = None,
+                  progress: bool = True) -> Path:
+    """Process a recording; writes detections.json, frames.jsonl and points/ under out_dir."""
+    rec = Recording(recording)
+    out = Path(out_dir)
+    if out.resolve() == rec.root.resolve():
+        raise OrbitsightError(f"{out}: --out must not be the recording folder itself")
+    todo = rec.frames if frames is None else [f for f in rec.frames if f in set(frames)]
+    if not todo:
+        raise OrbitsightError(f"{rec.root}: none of the requested frames exist")
+    writer = ResultsWriter(out)
+    points_dir = out / "points"
+    points_dir.mkdir(parents=True, exist_ok=True)
+    for f in tqdm(todo, unit="frame", desc="run", disable=not progress, file=sys.stderr):
+        res = process_frame(rec, f, detector, cfg)
+        writer.add_frame(f, rec.time(f), res.detections, [object_record(o) for o in res.objects],
+                         res.skipped, res.timing_ms)
+        if res.points:
+            np.savez_compressed(points_dir / frame_name(f).replace(".png", ".npz"),
+                                **{f"det_{i}": p for i, p in res.points.items()})
+    writer.close()
+    return out
