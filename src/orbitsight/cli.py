@@ -88,17 +88,32 @@ def _run_sheet(a) -> int:
 
 
 def _run_demo(a) -> int:
+    from orbitsight.detect.oracle import DEGRADED, OracleDetector
+    from orbitsight.eval.report import evaluate, format_report
+    from orbitsight.pipeline import run_recording
     from orbitsight.synth.generate import GenerateOptions, generate
-    from orbitsight.viz import contact_sheet
+    from orbitsight.viz import contact_sheet, estimates_sheet
 
     out: Path = a.out
     rec = out / "recording"
-    opts = GenerateOptions(frames=a.frames, seed=a.seed, workers=2, overwrite=True)
-    generate(rec, opts)
+    print("1/4 generating a synthetic stereo recording with ground truth", flush=True)
+    generate(rec, GenerateOptions(frames=a.frames, seed=a.seed, workers=2, overwrite=True))
     sheet = contact_sheet(rec, out / "contact_sheet.png", n=6)
-    print(f"recording:     {rec}")
-    print(f"ground truth:  {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
-    print(f"contact sheet: {sheet}")
+    print("2/4 running the pipeline (stereo depth, oracle detections with network-like "
+          "noise, min-cut, fitting)", flush=True)
+    res = run_recording(rec, out / "results", OracleDetector(rec, DEGRADED))
+    print("3/4 scoring against the ground truth", flush=True)
+    table = format_report(evaluate(rec, res))
+    (out / "eval.md").write_text(table + "\n")
+    print("4/4 drawing the fitted replacing models", flush=True)
+    fitted = estimates_sheet(rec, res, out / "estimates.png", n=4)
+    print(table)
+    print(f"\nrecording:      {rec}")
+    print(f"ground truth:   {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
+    print(f"results:        {res}  (detections.json, frames.jsonl)")
+    print(f"contact sheet:  {sheet}")
+    print(f"fitted models:  {fitted}")
+    print(f"scores:         {out / 'eval.md'}")
     return 0
 
 

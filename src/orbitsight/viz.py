@@ -108,3 +108,27 @@ def draw_estimates(image: np.ndarray, objects: list[dict], K: np.ndarray,
             if np.isfinite(x) and 0 <= x < w and 0 <= y < h:
                 cv2.circle(out, (round(x), round(y)), 2, (255, 255, 255), -1, cv2.LINE_AA)
     return out
+
+
+def estimates_sheet(recording: str | Path, results: str | Path, out_png: str | Path,
+                    n: int = 4, columns: int = 2) -> Path:
+    """Tile ``n`` frames with the fitted replacing models of a run drawn on them."""
+    from orbitsight.io.results import read_frames_jsonl
+
+    rec = Recording(recording)
+    frames = read_frames_jsonl(Path(results) / "frames.jsonl")
+    pick = [frames[int(i)] for i in np.linspace(0, len(frames) - 1, min(n, len(frames)))]
+    tiles = []
+    for fr in pick:
+        tile = draw_estimates(rec.left(fr["frame"]), fr["objects"], rec.rig.K_left,
+                              rec.rig.dist_left)
+        label = f"frame {fr['frame']}: {len(fr['objects'])} models, {len(fr['skipped'])} skipped"
+        cv2.putText(tile, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        tiles.append(tile)
+    columns = max(1, min(columns, len(tiles)))
+    while len(tiles) % columns:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    write_png_atomic(Path(out_png), np.concatenate(rows, axis=0))
+    return Path(out_png)
