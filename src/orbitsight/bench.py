@@ -64,10 +64,49 @@ def bench_depth_stage(frames: int = 20) -> str:
     return bench_depth(frames=min(frames, 5))
 
 
+def bench_pipeline(frames: int = 20) -> str:
+    """Per-object times of stages 3-4 inside `orbitsight run` (degraded oracle) on a
+    fresh generated RGB-D recording, so every visible object reaches the fit; stage 1
+    has its own table."""
+    import numpy as np
+
+    from orbitsight.detect.oracle import DEGRADED, OracleDetector
+    from orbitsight.io.results import read_frames_jsonl
+    from orbitsight.pipeline import run_recording
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    recs = []
+    tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
+    try:
+        for seed in (101, 202, 303, 404):  # several scenes: one may show few keypoints
+            rec = generate_recording(tmp / f"rec{seed}", seed,
+                                     GenerateOptions(frames=2, seed=seed, depth=True,
+                                                     progress=False))
+            res = run_recording(rec, tmp / f"res{seed}", OracleDetector(rec, DEGRADED),
+                                progress=False)
+            recs += read_frames_jsonl(res / "frames.jsonl")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    fitted = [(d["refine"], d["fit"]) for r in recs for d in r["detection_timing_ms"]
+              if d["detection"] in {o["detection"] for o in r["objects"]}]
+    n_det = sum(len(r["detection_timing_ms"]) for r in recs)
+    ref, fit = np.array(fitted).reshape(-1, 2).T
+    lines = ["| stage | unit | median ms | target |", "| --- | --- | ---: | ---: |",
+             f"| lift + min-cut | fitted object | {np.median(ref):.1f} | |",
+             f"| pose + size fit | fitted object | {np.median(fit):.1f} | |",
+             f"| min-cut + fit | fitted object | {np.median(ref + fit):.1f} | 10 |",
+             "",
+             f"({len(recs)} frames, {n_det} detections of which {len(fitted)} got a model; "
+             "skipped detections are cheaper and left out)"]
+    return "\n".join(lines)
+
+
 BENCHMARKS = {
     "Synthetic recording generation (640x480, both views + ground truth, "
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
     "Stage 1, stereo depth (640x480, median ms per frame)": bench_depth_stage,
+    "Stages 3-4 per object inside `orbitsight run` (sensor depth, degraded oracle)":
+        bench_pipeline,
 }
 
 

@@ -56,6 +56,8 @@ class FrameResult:
     timing_ms: dict[str, float]
     points: dict[int, np.ndarray]
     """Detection index -> (N, 3) float32 refined points, left camera frame."""
+    per_detection_ms: list[dict]
+    """{"detection": i, "refine": ms, "fit": ms} for every detection."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -71,9 +73,10 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     timing["depth"] = (t1 - t0) * 1e3
     timing["network"] = (t2 - t1) * 1e3
     T_world_cam = rec.T_world_cam(frame)
-    results, objects, skipped, points = [], [], [], {}
+    results, objects, skipped, points, per_det = [], [], [], {}, []
     for i, det in enumerate(dets):
-        ta = time.perf_counter()
+        ta = t_start = time.perf_counter()
+        t_refined = t_start
         final_mask = det.mask
         outcome: ObjectEstimate | Skip
         if not det.mask.any():
@@ -83,20 +86,23 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             refined = refine_mask(det, depth, lifted, cfg.mincut)
             if refined.mask.any():
                 final_mask = refined.mask
-            tb = time.perf_counter()
-            timing["refine"] += (tb - ta) * 1e3
-            ta = tb
+            t_refined = time.perf_counter()
+            timing["refine"] += (t_refined - ta) * 1e3
+            ta = t_refined
             outcome = fit_object(det, lifted, refined, T_world_cam, cfg.fit, index=i)
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)
                 points[i] = refined.points_cam[::step].astype(np.float32)
-        timing["fit"] += (time.perf_counter() - ta) * 1e3
+        t_end = time.perf_counter()
+        timing["fit"] += (t_end - ta) * 1e3
+        per_det.append({"detection": i, "refine": round((t_refined - t_start) * 1e3, 2),
+                        "fit": round((t_end - t_refined) * 1e3, 2)})
         results.append(detection_result(det, frame, final_mask))
         if isinstance(outcome, Skip):
             skipped.append({"detection": i, "reason": outcome.reason})
         else:
             objects.append(outcome)
-    return FrameResult(frame, results, objects, skipped, timing, points)
+    return FrameResult(frame, results, objects, skipped, timing, points, per_det)
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
@@ -116,7 +122,7 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
     for f in tqdm(todo, unit="frame", desc="run", disable=not progress, file=sys.stderr):
         res = process_frame(rec, f, detector, cfg)
         writer.add_frame(f, rec.time(f), res.detections, [object_record(o) for o in res.objects],
-                         res.skipped, res.timing_ms)
+                         res.skipped, res.timing_ms, res.per_detection_ms)
         if res.points:
             np.savez_compressed(points_dir / frame_name(f).replace(".png", ".npz"),
                                 **{f"det_{i}": p for i, p in res.points.items()})

@@ -63,15 +63,19 @@ class ResultsWriter:
         self.frames: list[dict] = []
 
     def add_frame(self, frame: int, time: float, detections: list[dict], objects: list[dict],
-                  skipped: list[dict], timing_ms: dict[str, float]) -> None:
+                  skipped: list[dict], timing_ms: dict[str, float],
+                  per_detection_ms: list[dict] | None = None) -> None:
         self.detections.extend(detections)
-        self.frames.append({
+        record = {
             "frame": int(frame),
             "time": round(float(time), 6),
             "objects": objects,
             "skipped": skipped,
             "timing_ms": {k: round(float(v), 2) for k, v in timing_ms.items()},
-        })
+        }
+        if per_detection_ms is not None:
+            record["detection_timing_ms"] = per_detection_ms  # an addition to formats.md
+        self.frames.append(record)
 
     def close(self) -> None:
         with atomic_path(self.out / "detections.json") as tmp:
