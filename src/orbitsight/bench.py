@@ -110,16 +110,22 @@ BENCHMARKS = {
 }
 
 
-START, END = "<!-- bench:start -->", "<!-- bench:end -->"
-
-
-def replace_block(text: str, block: str) -> str:
-    """Put ``block`` between the bench markers, keeping the rest of the file."""
-    wrapped = f"{START}\n{block}\n{END}"
-    if START in text and END in text:
-        head, rest = text.split(START, 1)
-        return head + wrapped + rest.split(END, 1)[1]
+def replace_block(text: str, block: str, name: str = "bench") -> str:
+    """Put ``block`` between the ``<!-- NAME:start/end -->`` markers, keeping the rest."""
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    wrapped = f"{start}\n{block}\n{end}"
+    if start in text and end in text:
+        head, rest = text.split(start, 1)
+        return head + wrapped + rest.split(end, 1)[1]
     return (text.rstrip() + "\n\n" if text.strip() else "# Benchmarks\n\n") + wrapped + "\n"
+
+
+def write_block(path: Path, block: str, name: str) -> None:
+    """Rewrite one marked block of a markdown file (created if missing)."""
+    path = Path(path)
+    old = path.read_text() if path.exists() else ""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(replace_block(old, block, name))
 
 
 def run_benchmarks(out_md: Path | None = None, frames: int = 20) -> str:
@@ -137,8 +143,5 @@ def run_benchmarks(out_md: Path | None = None, frames: int = 20) -> str:
         print(f"\n{title}\n{table}", flush=True)
     block = "\n".join(parts)
     if out_md is not None:
-        out_md = Path(out_md)
-        old = out_md.read_text() if out_md.exists() else ""
-        out_md.parent.mkdir(parents=True, exist_ok=True)
-        out_md.write_text(replace_block(old, block))
+        write_block(out_md, block, "bench")
     return block

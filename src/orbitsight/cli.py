@@ -163,7 +163,16 @@ def _run_eval(a) -> int:
     from orbitsight.eval.report import evaluate, format_report
 
     report = evaluate(a.recording, a.results)
-    print(format_report(report))
+    table = format_report(report)
+    print(table)
+    if a.md:
+        from datetime import UTC, datetime
+
+        from orbitsight.bench import machine_line, write_block
+
+        head = (f"`orbitsight eval {a.recording} {a.results}` ({a.label}), "
+                f"{datetime.now(UTC).strftime('%Y-%m-%d')}, {machine_line()}\n\n")
+        write_block(a.md, head + table, f"eval-{a.label}")
     if a.json:
         import json
 
@@ -210,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path)
     p.add_argument("results", type=Path)
     p.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON")
+    p.add_argument("--md", type=Path, default=None,
+                   help="also write the table into a marked block of this markdown file")
+    p.add_argument("--label", default="oracle", help="name of that block (default oracle)")
     p = sub.add_parser("bench", help="benchmarks; prints a table and writes it to --out")
     p.add_argument("--out", type=Path, default=None, help="markdown file to (re)write")
     p.add_argument("--frames", type=int, default=20, help="frames to time (default 20)")
