@@ -64,6 +64,33 @@ def bench_depth_stage(frames: int = 20) -> str:
     return bench_depth(frames=min(frames, 5))
 
 
+def bench_stereo_accuracy(frames: int = 20) -> str:
+    """Stage 1 accuracy: Middlebury Cones (ours vs OpenCV default, same run) and
+    bad-1px on three generated scenes never used in tuning (seeds 90011-90013)."""
+    from orbitsight.stereo.evaluate import (
+        bad_pixel_rate_generated,
+        middlebury_cones,
+        table_generated,
+        table_middlebury,
+    )
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    parts = ["Middlebury 2003 Cones, non-occluded pixels:", "", table_middlebury(
+        middlebury_cones()), ""]
+    rows = {}
+    tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
+    try:
+        for seed in (90011, 90012, 90013):
+            rec = generate_recording(tmp / f"s{seed}", seed,
+                                     GenerateOptions(frames=1, seed=seed, progress=False))
+            rows[f"seed {seed}"] = bad_pixel_rate_generated(rec)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    parts += ["Generated recordings (targets: catalog objects' pixels with ground-truth depth; "
+              "bad-1px over the valid ones; target 10 %):", "", table_generated(rows)]
+    return "\n".join(parts)
+
+
 def bench_pipeline(frames: int = 20) -> str:
     """Per-object times of stages 3-4 inside `orbitsight run` (degraded oracle) on a
     fresh generated RGB-D recording, so every visible object reaches the fit; stage 1
@@ -105,6 +132,7 @@ BENCHMARKS = {
     "Synthetic recording generation (640x480, both views + ground truth, "
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
     "Stage 1, stereo depth (640x480, median ms per frame)": bench_depth_stage,
+    "Stage 1 accuracy (same run)": bench_stereo_accuracy,
     "Stages 3-4 per object inside `orbitsight run` (sensor depth, degraded oracle)":
         bench_pipeline,
 }
