@@ -39,12 +39,6 @@ def _pooled_measured(eval_recordings):
     return bad, dens
 
 
-@pytest.mark.xfail(
-    reason="measured 24.4 % bad-1px over valid target pixels (target density 18.7 %) on "
-    "seeds 11-13, frame 0 (6.2 %, 30.2 %, 22.7 % per scene): specular reflections and the "
-    "silhouettes of textureless targets (docs/stereo.md)",
-    strict=False,
-)
 def test_bad1_on_targets_meets_issue_target(eval_recordings):
     bad, dens = _pooled_measured(eval_recordings)
     assert dens > 0.05, f"target density {dens:.1%}: the matcher returned (almost) nothing"

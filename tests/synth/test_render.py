@@ -213,8 +213,9 @@ def _face_pixels(material: str, flip: bool = False, name="oru_box", params=PARAM
 def test_materials_look_as_the_catalog_says():
     paint, gold = _face_pixels("white_paint"), _face_pixels("mli_gold")
     grey_paint, grey_gold = paint.mean(axis=1), gold.mean(axis=1)
-    assert grey_paint.mean() > 150 and grey_paint.std() < 3  # flat matte face, evenly lit
-    assert grey_gold.std() > 3 * grey_paint.std() + 5  # crinkled foil: facets and glints
+    # Matte face, evenly lit: white, with only subtle wear (mottling, grime; materials.wear).
+    assert grey_paint.mean() > 150 and 2 < grey_paint.std() < 12
+    assert grey_gold.std() > 3 * grey_paint.std()  # crinkled foil: facets and glints
     assert gold[:, 0].mean() > gold[:, 2].mean() + 10  # gold, not grey
     sp = {"L": 0.8, "W": 0.5, "T": 0.03}
     cells = _face_pixels("white_paint", name="solar_panel", params=sp, part="panel")
@@ -244,3 +245,35 @@ def test_reused_ray_scene_renders_as_a_fresh_one():
     assert cols[0][0] < cols[1][0] < cols[2][0]
     still_masks = [fr.instances_left == 1 for fr in warm]
     assert np.array_equal(still_masks[0], still_masks[2])
+
+
+def test_paint_wear_is_subtle_object_anchored_and_fades_with_footprint():
+    """Wear on paint: albedo factors near 1, a function of the object point only
+    (so both stereo views agree), and sub-pixel detail fades for large footprints."""
+    from orbitsight.synth import materials as M
+
+    rng = np.random.default_rng(0)
+    n = 20000
+    p = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+    nrm = M.normalize(rng.normal(size=(n, 3)).astype(np.float32))
+    white = M.MATERIAL_INDEX["white_paint"]
+    mat = np.full(n, white, np.int64)
+    base = M.MATERIALS["white_paint"].diffuse[0]
+
+    def factor(mat, p, nrm, fp):
+        d, *_ = M.surface_properties(mat, p, nrm, np.full(len(mat), fp, np.float32))
+        return d[:, 0] / np.float32(base)
+
+    near, far = factor(mat, p, nrm, 0.002), factor(mat, p, nrm, 0.05)
+    assert near.dtype == np.float32 and 0.4 < near.min() and near.max() < 1.35
+    assert np.percentile(near, 1) > 0.75  # dark speckles and scuffs are sparse
+    assert 0.02 < near.std() < 0.15 and abs(near.mean() - 1) < 0.03
+    assert far.std() < 0.8 * near.std()  # finest octave and grime faded out
+    # Per point, whatever else is in the batch (other materials, order).
+    mixed = mat.copy()
+    mixed[::2] = M.MATERIAL_INDEX["mli_gold"]
+    again = factor(mixed[::-1].copy(), p[::-1].copy(), nrm[::-1].copy(), 0.002)[::-1]
+    np.testing.assert_allclose(again[1::2], near[1::2], rtol=1e-6)
+    gold, *_ = M.surface_properties(mixed[::2].copy(), p[::2].copy(), nrm[::2].copy(),
+                                    np.full(n // 2, 0.002, np.float32))
+    assert np.ptp(gold, axis=0).max() == 0  # foil albedo untouched

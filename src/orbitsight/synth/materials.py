@@ -146,6 +146,137 @@ def _coverage(q: np.ndarray, pitch: float, width: float, fw: np.ndarray) -> np.n
     return np.clip(np.float32(0.5) + (np.float32(width / 2) - dist) / fw, 0, 1)
 
 
+def _wear_textures(size: int = 512, seed: int = 2718) -> tuple[np.ndarray, np.ndarray]:
+    """Tileable wear textures (fixed seed, built once at import, ~0.1 s).
+
+    Returns ``bands`` (size, size, 4) float32: zero-mean, unit-std noise, one
+    octave per channel with wavelengths of 64-128, 32-64, 16-32 and 8-16 texels
+    (so a pixel footprint can fade whole octaves: cheap, alias-free LOD); and
+    ``grime`` (size, size) float32 in [0, 1]: sparse dark speckles and short
+    scuff strokes (1 = darkest).  Both wrap at the edges.
+    """
+    rng = np.random.default_rng(seed)
+    f = np.fft.fftfreq(size)
+    k = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
+    spec = np.fft.fft2(rng.normal(size=(size, size)))
+    bands = np.empty((size, size, 4), np.float32)
+    for c, lam in enumerate((64.0, 32.0, 16.0, 8.0)):
+        # Smooth octave band [1 / (2 lam), 1 / lam] cycles per texel.
+        x = np.log2(np.maximum(k, 1e-9) * lam)
+        w = np.exp(-((x + 0.5) / 0.45) ** 2)
+        b = np.fft.ifft2(spec * w).real
+        bands[..., c] = (b - b.mean()) / b.std()
+    grime = np.zeros((3 * size, 3 * size), np.float32)
+    # Speckles: small dark dots, 1-3 texels.
+    n_dots = size * size // 900
+    xy = rng.uniform(size, 2 * size, size=(n_dots, 2))
+    radii, vals = rng.uniform(0.6, 1.8, n_dots), rng.uniform(0.4, 1.0, n_dots)
+    for (x, y), r, v in zip(xy, radii, vals, strict=True):
+        cv2.circle(grime, (int(x * 16), int(y * 16)), int(r * 16), float(v), -1, cv2.LINE_AA, 4)
+    # Scuffs: thin, short, mostly faint strokes in random directions.
+    n_scuff = size * size // 6000
+    for _ in range(n_scuff):
+        x, y = rng.uniform(size, 2 * size, 2)
+        a, ln = rng.uniform(0, np.pi), rng.uniform(6, 40)
+        dx, dy = np.cos(a) * ln, np.sin(a) * ln
+        cv2.line(grime, (int(x * 16), int(y * 16)), (int((x + dx) * 16), int((y + dy) * 16)),
+                 float(rng.uniform(0.2, 0.6)), 1, cv2.LINE_AA, 4)
+    grime = cv2.GaussianBlur(grime, (0, 0), 0.6)
+    # Fold the 3x3 canvas onto one tile so strokes crossing an edge wrap.
+    g = grime.reshape(3, size, 3, size).max(axis=(0, 2))
+    return bands, np.clip(g, 0, 1).astype(np.float32)
+
+
+def _wear_map() -> np.ndarray:
+    """(512, 512, 2) float32 wear texture, wrapping: albedo offsets around 0.
+
+    Channel 0 holds the fine detail (finest noise octave plus grime, faded out
+    for large pixel footprints), channel 1 the three coarser octaves; about
+    +-8 % albedo (std), tails capped.  Texel size: ``_WEAR_TEXEL``.
+    """
+    bands, grime = _wear_textures()
+    amp = np.array([0.018, 0.020, 0.040, 0.068], np.float32)
+    coarse = bands[..., :3] @ amp[:3]
+    g = (grime - grime.mean()) * np.float32(0.30)
+    fine = bands[..., 3] * amp[3] - g
+    # Cap the rare Gaussian tails: wear stays a variation, never a blotch.
+    np.clip(coarse, -0.12, 0.12, out=coarse)
+    np.clip(fine, -0.35, 0.2, out=fine)
+    return np.ascontiguousarray(np.stack((fine, coarse), axis=2), np.float32)
+
+
+#: Texel size in metres: noise octaves of 10-19 cm, 5-10 cm, 2.4-5 cm and
+#: 1.2-2.4 cm on the surface (a 77 cm tile); grime dots of 2-5 mm, scuffs up to 6 cm.
+_WEAR_TEXEL = 0.0015
+_WEAR = _wear_map()
+#: Materials with wear: paints (not the background hull's) and metals.
+_WORN = np.array([(m.kind == LAMBERT and not n.startswith("hull_")) or m.kind == METAL
+                  for n, m in MATERIALS.items()], bool)
+_IS_METAL = np.array([m.kind == METAL for m in MATERIALS.values()], bool)
+_WEAR_BRUSH = 0.3
+"""Metal: the lookup's first axis is compressed this much (brushed grain)."""
+_WEAR_METAL_GAIN = 1.5
+"""Metal: wear offsets scaled by this (its small diffuse part varies more)."""
+
+
+def _plane(n_obj: np.ndarray) -> np.ndarray:
+    """(N,) uint8 tri-planar plane of (N, 3) normals: 0 (x, y) for faces towards
+    +-z, 1 (y, z) towards +-x, 2 (z, x) towards +-y."""
+    an = np.abs(n_obj)
+    ax, ay, az = an[:, 0], an[:, 1], an[:, 2]
+    mz = az >= ax
+    mz &= az >= ay
+    k = np.uint8(2) - (ax >= ay).view(np.uint8)
+    k[mz] = 0
+    return k
+
+
+def wear(p_flat: np.ndarray, rows3: np.ndarray, k: np.ndarray, footprint: np.ndarray,
+         metal: np.ndarray | None = None) -> np.ndarray:
+    """Albedo factors (N,) float32 around 1: mottling, grime and scuffs.
+
+    p_flat: raveled (M, 3) float32 object points; rows3: (N,) int 3 x the rows
+    of the points to texture; k: (N,) their planes (``_plane``); footprint: (N,)
+    pixel size on the surface (m); metal: indices (into the N) of brushed metal,
+    whose lookup is stretched along one axis.  Object frame and tri-planar, so
+    the pattern sticks to the object and is the same in both stereo views.  The
+    finest octave and the grime fade out once under ~2.5 pixels (no aliasing).
+    Object points must lie within ~40 m of the origin (int16 texel coordinates
+    in cv2.remap); the texture wraps.
+    """
+    n = len(rows3)
+    # cv2.remap keeps images and maps under 32767 on a side: lay points out 1024 wide.
+    cols = 1024
+    rows = max(1, -(-n // cols))
+    u = np.zeros(rows * cols, np.float32)
+    v = np.zeros(rows * cols, np.float32)
+    pick = rows3 + k
+    np.take(p_flat, pick, out=u[:n], mode="clip")
+    # Second coordinate: the next axis, cyclically.
+    pick += 1
+    pick[k == 2] -= 3
+    np.take(p_flat, pick, out=v[:n], mode="clip")
+    inv = np.float32(1.0 / _WEAR_TEXEL)
+    u *= inv
+    v *= inv
+    if metal is not None and len(metal):
+        u[metal] *= np.float32(_WEAR_BRUSH)
+    # Wrap into the tile first: cv2.remap is far slower on points outside the image.
+    size = np.float32(_WEAR.shape[0])
+    for c in (u, v):
+        c -= np.floor(c * np.float32(1.0 / size)) * size
+    t = cv2.remap(_WEAR, u.reshape(rows, cols), v.reshape(rows, cols), cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_WRAP).reshape(rows * cols, 2)[:n]
+    # Fine detail: full up to 4 texels per pixel, gone at 8.
+    w = footprint * np.float32(-inv / 4.0)
+    w += np.float32(2.0)
+    np.clip(w, 0, 1, out=w)
+    w *= t[:, 0]
+    w += t[:, 1]
+    w += np.float32(1.0)
+    return w
+
+
 def surface_properties(
     mat_idx: np.ndarray, p_obj: np.ndarray, n_obj: np.ndarray, footprint: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -161,6 +292,25 @@ def surface_properties(
     shin = np.take(_SHININESS, mat_idx)
     n_out = n_obj
     counts = np.bincount(mat_idx, minlength=len(MATERIAL_NAMES))
+    if (counts * _WORN).any():
+        worn = np.flatnonzero(np.take(_WORN, mat_idx))
+        metal = None
+        if (counts * _IS_METAL).any():
+            metal = np.flatnonzero(np.take(_IS_METAL, np.take(mat_idx, worn)))
+        k = np.take(_plane(n_obj), worn)
+        p_flat = np.ascontiguousarray(p_obj, np.float32).ravel()
+        f = wear(p_flat, worn * 3, k, np.take(footprint, worn), metal)
+        has_metal = metal is not None and len(metal) > 0
+        if has_metal:
+            # Metal's diffuse part is small: vary it more (anodising, brushing).
+            f[metal] = (f[metal] - np.float32(1)) * np.float32(_WEAR_METAL_GAIN) + np.float32(1)
+        fall = np.ones(len(mat_idx), np.float32)
+        fall[worn] = f
+        for c in range(3):
+            diffuse[:, c] *= fall
+        if has_metal:
+            wm = worn[metal]
+            specular[wm] *= (np.float32(0.6) + np.float32(0.4) * f[metal])[:, None]
     for mi in np.nonzero(counts * _TEXTURED)[0]:
         sel = np.nonzero(mat_idx == mi)[0]
         m = MATERIALS[MATERIAL_NAMES[mi]]
