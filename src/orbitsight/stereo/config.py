@@ -57,8 +57,10 @@ class StereoConfig:
     texture_sigma_px: float = 1.0
     """Gaussian smoothing (px) before measuring texture, so sensor noise in the
     black sky does not count as texture."""
-    texture_threshold: float = 2.5
-    """Mean |d/dx| (grey levels/px) below which a pixel is textureless (sky): invalid."""
+    texture_threshold: float = 1.0
+    """Mean |d/dx| (grey levels/px) below which a pixel is textureless (sky): invalid.
+    1.0 after the renderer's paint wear: on unseen seeds 90011-90013 it gives target
+    density 41-72 % at bad-1px 2.3-5.0 %, against 27-41 % at 2.2-6.0 % for 2.5."""
     edge_margin_px: int = 3
     """Pixels within this distance of a disparity jump are invalid (edge fattening)."""
     edge_jump_px: float = 1.5
