@@ -91,6 +91,54 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
     return "\n".join(parts)
 
 
+def mincut_iou(recording: Path, oracle_cfg) -> tuple[int, float, float]:
+    """(n, mean IoU of the detector's masks, mean IoU after min-cut) against the truth."""
+    import numpy as np
+
+    from orbitsight.detect.oracle import OracleDetector
+    from orbitsight.io.recording import Recording
+    from orbitsight.refine import lift_keypoints, refine_mask
+    from orbitsight.stereo import depth_for_frame
+
+    rec = Recording(recording)
+    truth, degraded = OracleDetector(recording), OracleDetector(recording, oracle_cfg)
+    before, after = [], []
+    for f in rec.frames:
+        depth = depth_for_frame(rec, f)
+        gt = {d.extra["gt_instance_id"]: d.mask for d in truth(f)}
+        for det in degraded(f):
+            lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
+            ref = refine_mask(det, depth, lifted)
+            g = gt[det.extra["gt_instance_id"]]
+            final = ref.mask if ref.mask.any() else det.mask
+            before.append((det.mask & g).sum() / max((det.mask | g).sum(), 1))
+            after.append((final & g).sum() / max((final | g).sum(), 1))
+    return len(before), float(np.mean(before)), float(np.mean(after))
+
+
+def bench_mincut(frames: int = 20) -> str:
+    """Mask IoU before and after the min-cut, clean and degraded oracle masks, stereo
+    and sensor depth, on a recording never used in development (seed 90021)."""
+    from orbitsight.detect.oracle import DEGRADED, OracleConfig
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    lines = ["| depth | masks | n | IoU before | IoU after | change | target |",
+             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
+    try:
+        for label, depth in (("stereo", False), ("sensor", True)):
+            rec = generate_recording(tmp / label, 90021, GenerateOptions(
+                frames=min(frames, 4), seed=90021, depth=depth, progress=False))
+            for name, cfg, target in (("clean", OracleConfig(), ">= -0.01"),
+                                      ("degraded", DEGRADED, ">= +0.05")):
+                n, b, a = mincut_iou(rec, cfg)
+                lines.append(f"| {label} | {name} | {n} | {b:.3f} | {a:.3f} | {a - b:+.3f} | "
+                             f"{target} |")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return "\n".join(lines)
+
+
 def bench_pipeline(frames: int = 20) -> str:
     """Per-object times of stages 3-4 inside `orbitsight run` (degraded oracle) on a
     fresh generated RGB-D recording, so every visible object reaches the fit; stage 1
@@ -133,6 +181,7 @@ BENCHMARKS = {
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
     "Stage 1, stereo depth (640x480, median ms per frame)": bench_depth_stage,
     "Stage 1 accuracy (same run)": bench_stereo_accuracy,
+    "Stage 3, min-cut refinement: mask IoU against the truth (same run)": bench_mincut,
     "Stages 3-4 per object inside `orbitsight run` (sensor depth, degraded oracle)":
         bench_pipeline,
 }
