@@ -23,10 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
-from orbitsight.fit.size import keypoints_fast
+from orbitsight.fit.fastsdf import parametric_sdf
+from orbitsight.fit.size import keypoint_basis, keypoints_fast
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,8 @@ class JointConfig:
     seed: int = 0
     """Seed of the point subset."""
     analytic_pose_jacobian: bool = True
-    """Pose columns from the SDF's spatial gradient (fast); False: 2-point differences."""
+    """Analytic Jacobian (pose and parameter columns, fast); False: 2-point differences."""
+
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,15 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
             + (th - np.sin(th)) / th**3 * W @ W)
 
 
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix of rotation vector w (Rodrigues)."""
+    th = float(np.sqrt(w @ w))
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-8:
+        return np.eye(3) + W + 0.5 * W @ W
+    return np.eye(3) + np.sin(th) / th * W + (1 - np.cos(th)) / th**2 * W @ W
+
+
 def _robust_slope(r: np.ndarray, f: float) -> np.ndarray:
     """Derivative of ``_robust`` at r."""
     a = np.abs(r)
@@ -110,9 +120,15 @@ def _robust_slope(r: np.ndarray, f: float) -> np.ndarray:
     return np.where(a < 1e-9 * f, 1.0, d)
 
 
+def finite_rows(points: np.ndarray) -> np.ndarray:
+    """The rows of (N, 3) points without NaN or inf (the array itself when all are)."""
+    ok = np.isfinite(points[:, 0] + points[:, 1] + points[:, 2])  # 10x faster than all()
+    return points if ok.all() else points[ok]
+
+
 def subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     """At most n rows of (N, 3) points, a deterministic random subset."""
-    points = points[np.all(np.isfinite(points), axis=1)]
+    points = finite_rows(points)
     if len(points) <= n:
         return points
     return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
@@ -132,6 +148,7 @@ def refine_joint(
     prior: dict[str, float] | None = None,
     prior_mask: np.ndarray | None = None,
     cfg: JointConfig = JointConfig(),
+    _probe: list | None = None,
 ) -> JointResult:
     """Refine pose R0 (3, 3), t0 (3,) and ``params0`` against (N, 3) camera-frame
     points and (k, 3) lifted keypoints (observed i matched to template order[i]).
@@ -163,78 +180,114 @@ def refine_joint(
     pm = np.zeros(len(names), bool) if prior_mask is None else np.asarray(prior_mask, bool)
     g_pr = pm * cfg.prior_weight * cfg.keypoint_scale_m / cfg.prior_scale_m
 
+    psdf = parametric_sdf(tpl.name, cfg.lod)
+    basis = keypoint_basis(tpl.name)
+    sel = order[kv]
+    a_w = cfg.along_ray_weight
+    # per keypoint projector across its ray
+    proj = np.eye(3)[None] - u[:, :, None] * u[:, None, :] if len(kv) else np.zeros((0, 3, 3))
+
     def unpack(x):
-        R = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        R = _exp_so3(x[:3]) @ R0
         return R, t0 + x[3:6], np.clip(x[6:], lo, hi)
 
     s_kp, h = cfg.keypoint_scale_m, 1e-5
     scale = [cfg.sdf_scale_m]
-    models: dict[tuple, object] = {}
-
-    def model_at(p):
-        key = tuple(np.round(p, 12))
-        if key not in models:
-            if len(models) > 8:
-                models.clear()
-            models[key] = tpl.instantiate(dict(zip(names, p.tolist(), strict=True)),
-                                          lod=cfg.lod)
-        return models[key]
 
     def kp_res(R, t, kp_obj):
         if not len(kv):
             return np.zeros(0)
-        e = kp_obj[order[kv]] @ R.T + t - obs
+        e = kp_obj[sel] @ R.T + t - obs
         along = np.sum(e * u, axis=1)
         perp = e - along[:, None] * u
-        along = np.where(inl, cfg.along_ray_weight * along, np.minimum(along, 0.0))
+        along = np.where(inl, a_w * along, np.minimum(along, 0.0))
         return np.concatenate([(g_kp * wk[:, None] * _robust(perp, s_kp)).ravel(),
                                g_kp * wk * _robust(along, s_kp)])
 
+    last: dict = {}  # the SDF and its derivatives at the latest residual point
+
+    def sdf_terms(x, R, t, p):
+        """(q, s, spatial gradient, parameter derivatives or None) at x, cached: the
+        accepted point's residuals and Jacobian share one evaluation."""
+        key = x.tobytes()
+        if last.get("key") != key:
+            q = (pts - t) @ R
+            if psdf.analytic_params:
+                s0, g, dp = psdf.sdf_grad_params(p, q)
+            else:
+                (s0, g), dp = psdf.stack(p).sdf_grad(q), None
+            last.update(key=key, val=(q, s0, g, dp))
+        return last["val"]
+
     def residuals(x):
         R, t, p = unpack(x)
-        model = model_at(p)
-        r_sdf = g_sdf * _robust(model.sdf((pts - t) @ R), scale[0]) if len(pts) else []
+        r_sdf = (g_sdf * _robust(sdf_terms(x, R, t, p)[1], scale[0]) if len(pts) else [])
         return np.concatenate([r_sdf, kp_res(R, t, keypoints_fast(tpl, p)), g_pr * (p - pr)])
 
+    def kp_jacobian(x, R, t, p):
+        """(4k, 6 + P) analytic Jacobian of the keypoint block."""
+        kp_obj = keypoints_fast(tpl, p)
+        v = kp_obj[sel] @ R.T  # rotated model keypoints
+        e = v + t - obs
+        along = np.sum(e * u, axis=1)
+        perp = e - along[:, None] * u
+        de = np.zeros((len(kv), 3, len(x)))
+        Vx = np.zeros((len(kv), 3, 3))
+        Vx[:, 0, 1], Vx[:, 0, 2], Vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+        Vx -= np.transpose(Vx, (0, 2, 1))
+        de[:, :, 0:3] = -Vx @ _left_jacobian(x[:3])
+        de[:, :, 3:6] = np.eye(3)[None]
+        if basis is not None:
+            de[:, :, 6:] = np.einsum("ij,qkj->kiq", R, basis[1][:, sel])
+        else:  # not affine: numerical keypoint slopes
+            for j in range(len(names)):
+                pj = p.copy()
+                step = h if p[j] + h <= hi[j] else -h
+                pj[j] += step
+                de[:, :, 6 + j] = (keypoints_fast(tpl, pj)[sel] - kp_obj[sel]) @ R.T / step
+        a_eff = np.where(inl, a_w * along, np.minimum(along, 0.0))
+        da = np.where(inl, a_w, (along < 0.0).astype(float))
+        J_perp = (g_kp * wk[:, None, None] * _robust_slope(perp, s_kp)[:, :, None]
+                  * (proj @ de))
+        J_along = (g_kp * wk * _robust_slope(a_eff, s_kp) * da)[:, None] * np.einsum(
+            "ki,kij->kj", u, de)
+        return np.concatenate([J_perp.reshape(-1, len(x)), J_along])
+
     def jacobian(x):
-        # pose columns of the point block from the SDF's spatial gradient (forward
-        # differences, no new model) and SO(3)'s left Jacobian; the rest numerically
+        # point block: pose columns from the SDF's analytic gradient (the nearest
+        # part's outward normal) and SO(3)'s left Jacobian, parameter columns from the
+        # nearest part's analytic attribute derivatives; keypoint block analytic
         R, t, p = unpack(x)
-        model = model_at(p)
         n_r = len(pts) + 4 * len(kv) + len(names)
         J = np.zeros((n_r, len(x)))
         if len(pts):
-            q = (pts - t) @ R
-            s0 = model.sdf(q)
-            g = np.stack([(model.sdf(q + h * e) - s0) / h for e in np.eye(3)], axis=1)
+            q, s0, g, dp = sdf_terms(x, R, t, p)
             g_cam = g @ R.T
             d = g_sdf * _robust_slope(s0, scale[0])
             J[: len(pts), 0:3] = (np.cross(g_cam, pts - t) * d[:, None]) @ _left_jacobian(x[:3])
             J[: len(pts), 3:6] = -g_cam * d[:, None]
-        rows = slice(len(pts), len(pts) + 4 * len(kv))
-        kp_p = keypoints_fast(tpl, p)
-        k0 = kp_res(R, t, kp_p)
-        for j in range(6):
-            xj = x.copy()
-            xj[j] += h
-            Rj, tj, _ = unpack(xj)
-            J[rows, j] = (kp_res(Rj, tj, kp_p) - k0) / h
-        for j in range(len(names)):
-            pj = p.copy()
-            step = h if p[j] + h <= hi[j] else -h
-            pj[j] += step
-            mj = model_at(pj)
-            if len(pts):
-                J[: len(pts), 6 + j] = g_sdf * (
-                    _robust(mj.sdf(q), scale[0]) - _robust(s0, scale[0])) / step
-            J[rows, 6 + j] = (kp_res(R, t, keypoints_fast(tpl, pj)) - k0) / step
-            J[len(pts) + 4 * len(kv) + j, 6 + j] = g_pr[j]
+            if dp is not None:
+                J[: len(pts), 6:] = dp * d[:, None]
+            else:  # forward differences of the stacked SDF
+                r0 = _robust(s0, scale[0])
+                for j in range(len(names)):
+                    pj = p.copy()
+                    step = h if p[j] + h <= hi[j] else -h
+                    pj[j] += step
+                    J[: len(pts), 6 + j] = g_sdf * (
+                        _robust(psdf.stack(pj).sdf(q), scale[0]) - r0) / step
+        if len(kv):
+            J[len(pts): len(pts) + 4 * len(kv)] = kp_jacobian(x, R, t, p)
+        J[len(pts) + 4 * len(kv):, 6:] = np.diag(g_pr)
         return J
 
     x0 = np.concatenate([np.zeros(6), p0])
     lb = np.concatenate([np.full(6, -np.inf), lo])
     ub = np.concatenate([np.full(6, np.inf), hi])
     x0[6:] = np.clip(x0[6:], lo + 1e-9, hi - 1e-9)
+    if _probe is not None:  # tests: the residual and Jacobian functions at the final scale
+        scale[0] = cfg.sdf_scale_m
+        _probe.extend([residuals, jacobian, x0])
     x, ok, nfev, cost = x0, True, 0, float("inf")
     for sc in (*cfg.coarse_sdf_scales_m, cfg.sdf_scale_m):  # graduated: wide basin first
         scale[0] = sc
@@ -254,7 +307,7 @@ def refine_joint(
     T[:3, :3], T[:3, 3] = R, t
     rms = med = float("nan")
     if len(pts):
-        sdf = tpl.instantiate(pd, lod=cfg.lod).sdf((pts - t) @ R)
+        sdf = psdf.sdf(p, (pts - t) @ R)
         rms, med = float(np.sqrt(np.mean(sdf**2))), float(np.median(np.abs(sdf)))
     return JointResult(T_cam_obj=T, params=pd, cost=cost, rms_sdf_m=rms, median_abs_sdf_m=med,
                        nfev=nfev, success=ok)
@@ -266,5 +319,7 @@ def robust_cost(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str,
     pts = subsample(np.asarray(points_cam, np.float64), cfg.max_points, cfg.seed)
     if not len(pts):
         return float("inf")
-    sdf = get_template(class_name).instantiate(params, lod=cfg.lod).sdf((pts - t) @ R)
+    tpl = get_template(class_name)
+    x = np.array([params[n] for n in tpl.param_names], np.float64)
+    sdf = parametric_sdf(tpl.name, cfg.lod).sdf(x, (pts - t) @ R)
     return float(np.mean(_robust(sdf, cfg.sdf_scale_m) ** 2))

@@ -13,7 +13,13 @@ import numpy as np
 
 from orbitsight.catalog import get_template
 from orbitsight.errors import TemplateError
-from orbitsight.fit.joint import JointConfig, refine_joint, robust_cost
+from orbitsight.fit.joint import (
+    JointConfig,
+    finite_rows,
+    refine_joint,
+    robust_cost,
+    subsample,
+)
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.size import (
     SizeConfig,
@@ -43,6 +49,14 @@ class FitConfig:
     refit_above: float = 0.02
     """Cloud-measured sizes that move by more than this fraction at the final pose
     trigger a second joint fit; smaller moves are just applied."""
+    cloud_first_max_nfev: int | None = None
+    """Residual evaluations of the first joint fit of a class with cloud-measured
+    sizes (its pose only has to be good enough to measure them again); None:
+    ``joint.max_nfev``.  Measured on antenna_dish, 8 scenes: 10 saves 17 % of the fit
+    time, same mean parameter error (1.00 vs 0.87 %), but bench seed 0's D 0.1 -> 1.0 %."""
+    refit_max_nfev: int | None = None
+    """Residual evaluations of that second joint fit (it starts at the first one's
+    pose); None: ``joint.max_nfev``."""
     max_median_m: float = 0.015
     """A fit whose median absolute signed distance exceeds this did not converge, metres
     (the median, as a few stray points of a neighbour must not fail a good fit)."""
@@ -78,7 +92,7 @@ def fit_object(
     if not np.asarray(det.mask).any():
         return Skip("empty mask", index)
     pts = np.asarray(refined.points_cam, np.float64).reshape(-1, 3)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = finite_rows(pts)
     if len(pts) == 0:
         return Skip("no valid depth in mask", index)
     if len(pts) < cfg.min_points:
@@ -127,13 +141,19 @@ def fit_object(
 
     results = []
     from_cloud = cloud_param_mask(tpl.name)
-    scored = sorted(starts, key=lambda s: robust_cost(tpl.name, s[0], s[1], params, pts,
-                                                      cfg.joint))
+    # the joint fit's point subset, drawn once (refine_joint and robust_cost draw the
+    # same subset from it again: a no-op); size_from_cloud keeps every point
+    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
+    scored = starts if len(starts) == 1 else sorted(
+        starts, key=lambda s: robust_cost(tpl.name, s[0], s[1], params, sub, cfg.joint))
+    first = cfg.joint
+    if from_cloud.any() and cfg.cloud_first_max_nfev is not None:
+        first = replace(cfg.joint, max_nfev=cfg.cloud_first_max_nfev)
     for R, t in scored[: max(cfg.roll_candidates, 1)]:
         p_start = size_from_cloud(tpl.name, params, (pts - t) @ R)
-        results.append(refine_joint(tpl.name, R, t, p_start, pts, obs, valid, weight,
+        results.append(refine_joint(tpl.name, R, t, p_start, sub, obs, valid, weight,
                                     order=order, kp_inlier=inliers, prior=p_start,
-                                    prior_mask=from_cloud, cfg=cfg.joint))
+                                    prior_mask=from_cloud, cfg=first))
     best = min(results, key=lambda r: r.cost)
     R, t = best.T_cam_obj[:3, :3], best.T_cam_obj[:3, 3]
     p_cloud = size_from_cloud(tpl.name, best.params, (pts - t) @ R)
@@ -141,9 +161,11 @@ def fit_object(
         changed = max(abs(p_cloud[n] - best.params[n]) / max(abs(best.params[n]), 1e-3)
                       for n in p_cloud)
         if changed > cfg.refit_above:
-            best = refine_joint(tpl.name, R, t, p_cloud, pts, obs, valid, weight, order=order,
+            jcfg = cfg.joint if cfg.refit_max_nfev is None else replace(
+                cfg.joint, max_nfev=cfg.refit_max_nfev)
+            best = refine_joint(tpl.name, R, t, p_cloud, sub, obs, valid, weight, order=order,
                                 kp_inlier=inliers, prior=p_cloud, prior_mask=from_cloud,
-                                cfg=cfg.joint)
+                                cfg=jcfg)
         else:
             best = replace(best, params=p_cloud)
     med = best.median_abs_sdf_m

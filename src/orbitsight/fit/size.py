@@ -108,6 +108,42 @@ def pair_table(class_name: str, derivative_tol: float = 1e-3) -> PairTable:
     return PairTable(pairs=allp[keep], jacobian=J[keep])
 
 
+def _robust_gauss_newton(res, jac, x, lo, hi, f, max_iter=15, tol=1e-8):
+    """Minimise sum soft_l1(res(x)^2) (scale f) within [lo, hi]: damped Gauss-Newton on
+    iteratively reweighted residuals, steps clipped to the box and accepted only when
+    the robust cost decreases (a few parameters: far less overhead than least_squares).
+    Returns (x, converged); IRLS can crawl where residuals sit deep in the robust tail."""
+
+    def cost(r):
+        return float(np.sum(np.sqrt(1.0 + (r / f) ** 2) - 1.0))
+
+    r = res(x)
+    c = cost(r)
+    lam = 1e-6
+    for _ in range(max_iter):
+        J = jac(x)
+        w = 1.0 / np.sqrt(1.0 + (r / f) ** 2)  # IRLS weights of soft-L1
+        A = J.T @ (w[:, None] * J)
+        b = J.T @ (w * r)
+        improved = False
+        while lam < 1e6:
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -b)
+            xn = np.clip(x + step, lo, hi)
+            rn = res(xn)
+            cn = cost(rn)
+            if cn <= c:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            return x, True
+        done = np.max(np.abs(xn - x)) < tol * (1.0 + np.max(np.abs(x))) or c - cn <= tol * c
+        x, r, c, lam = xn, rn, cn, max(lam / 10.0, 1e-9)
+        if done:
+            return x, True
+    return x, False
+
+
 def size_from_keypoints(
     class_name: str,
     points: np.ndarray,
@@ -137,15 +173,42 @@ def size_from_keypoints(
     lo, hi = np.array([tpl.param_ranges[n] for n in tpl.param_names]).T
     free = np.flatnonzero(measured)
 
-    def res(xf):
-        x = x0.copy()
-        x[free] = xf
-        return w * (_pair_distances(tpl, x, pairs) - d_obs)
+    basis = keypoint_basis(tpl.name)
+    if basis is not None:  # affine keypoints: pair vectors D0 + x @ DS, analytic Jacobian
+        off, S = basis
+        D0 = off[pairs[:, 0]] - off[pairs[:, 1]]
+        DS = S[:, pairs[:, 0]] - S[:, pairs[:, 1]]
+        DSf = DS[free]
 
-    sol = least_squares(res, np.clip(x0[free], lo[free], hi[free]), bounds=(lo[free], hi[free]),
-                        loss="soft_l1", f_scale=cfg.loss_scale_m, max_nfev=50)
+        def vec(xf):
+            x = x0.copy()
+            x[free] = xf
+            return D0 + np.tensordot(x, DS, axes=1)
+
+        def res(xf):
+            return w * (np.sqrt(np.sum(vec(xf) ** 2, axis=1)) - d_obs)
+
+        def jac(xf):
+            v = vec(xf)
+            d = np.maximum(np.sqrt(np.sum(v**2, axis=1)), 1e-12)
+            return (w / d)[:, None] * np.einsum("mk,qmk->mq", v, DSf)
+    else:
+        def res(xf):
+            x = x0.copy()
+            x[free] = xf
+            return w * (_pair_distances(tpl, x, pairs) - d_obs)
+
+    xs = np.clip(x0[free], lo[free], hi[free])
+    converged = False
+    if basis is not None:
+        xs, converged = _robust_gauss_newton(res, jac, xs, lo[free], hi[free], cfg.loss_scale_m)
+    else:
+        jac = "2-point"
+    xf = xs if converged else least_squares(
+        res, xs, jac=jac, bounds=(lo[free], hi[free]), loss="soft_l1",
+        f_scale=cfg.loss_scale_m, max_nfev=50).x
     x = x0.copy()
-    x[free] = sol.x
+    x[free] = xf
     return _clip(tpl, x), measured
 
 

@@ -59,7 +59,7 @@ class MinCutConfig:
     plus half the class's largest size (a loose mask's background is cut off)."""
     stride_px: int = 2
     """Smallest pixel stride of the graph nodes (the region is labelled at full resolution)."""
-    max_nodes: int = 1500
+    max_nodes: int = 700
     """The stride grows until the graph has at most about this many nodes."""
     k_neighbors: int = 8
     """Neighbours per node in the kNN graph."""
@@ -169,8 +169,11 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
         with np.errstate(invalid="ignore"):
             core &= (zimg >= zlo - cfg.core_depth_margin_m) & (
                 zimg <= zhi + cfg.core_depth_margin_m)
-    ys, xs = np.nonzero(region)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    # the region's bounding box: the mask's grown by the (elliptic) dilation radius
+    rows_any, cols_any = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    r = cfg.dilate_px
+    y0, y1 = max(rows_any[0] - r, 0), min(rows_any[-1] + r + 1, h)
+    x0, x1 = max(cols_any[0] - r, 0), min(cols_any[-1] + r + 1, w)
     n_valid = int((region[y0:y1, x0:x1] & valid[y0:y1, x0:x1]).sum())
     s = max(cfg.stride_px, int(np.ceil(np.sqrt(n_valid / cfg.max_nodes))))
     # graph nodes: the valid region pixels on the stride grid of the bounding box
@@ -248,23 +251,22 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
     fg_node = ~g.get_grid_segments(nodes)  # True = source side
 
     # label every region pixel by the nearest in depth of the 4 surrounding nodes
-    node_label = np.full(gv.shape, -1, np.int8)
-    node_label[node_ok] = fg_node
-    ry, rx = np.nonzero(region[y0:y1, x0:x1] & valid[y0:y1, x0:x1])
-    ry, rx = ry + y0, rx + x0
-    zp = zimg[ry, rx]
-    best = np.full(len(ry), np.inf)
-    lab = np.zeros(len(ry), bool)
+    # (ties: the first of (0, 0), (0, 1), (1, 0), (1, 1))
     gh, gw = gv.shape
-    by, bx = (ry - y0) // s, (rx - x0) // s
-    for dy in (0, 1):
-        for dx in (0, 1):
-            iy, ix = np.minimum(by + dy, gh - 1), np.minimum(bx + dx, gw - 1)
-            nl = node_label[iy, ix]
-            d = np.where(nl >= 0, np.abs(zimg[gv[iy, ix], gu[iy, ix]] - zp), np.inf)
-            better = d < best
-            best[better] = d[better]
-            lab[better] = nl[better] == 1
+    node_z = np.where(node_ok, zimg[gv, gu], np.inf).ravel()
+    node_fg = np.zeros(gh * gw, bool)
+    node_fg[np.flatnonzero(node_ok)] = fg_node
+    ry, rx = np.nonzero(region[y0:y1, x0:x1] & valid[y0:y1, x0:x1])
+    zp = zimg[ry + y0, rx + x0]
+    by, bx = ry // s, rx // s
+    by1, bx1 = np.minimum(by + 1, gh - 1) * gw, np.minimum(bx + 1, gw - 1)
+    by = by * gw
+    cand = np.stack([by + bx, by + bx1, by1 + bx, by1 + bx1], axis=1)
+    dz = np.abs(node_z[cand] - zp[:, None])  # inf where the node has no depth
+    am = np.argmin(dz, axis=1)
+    rows = np.arange(len(am))
+    lab = node_fg[cand[rows, am]] & np.isfinite(dz[rows, am])
+    ry, rx = ry + y0, rx + x0
     fg_valid = np.zeros((h, w), bool)
     fg_valid[ry[lab], rx[lab]] = True
     closed = cv2.morphologyEx(fg_valid.astype(np.uint8), cv2.MORPH_CLOSE,
