@@ -37,6 +37,7 @@ from functools import lru_cache
 import cv2
 import maxflow
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -81,6 +82,16 @@ class MinCutConfig:
     """Foreground capacity of non-seed mask nodes 3-D connected to the keypoints."""
     seed_weight: float = 1e3
     """Foreground capacity of seeds (effectively hard)."""
+    outside_weight: float = 0.0
+    """Extra background capacity of nodes outside the detector's mask (a prior that
+    the 2-D mask is roughly right; 0 is PCL's behaviour)."""
+    holes: str = "enclosed"
+    """How mask pixels without depth are labelled: 'closing' (kept inside a
+    closing of the cut's foreground) or 'enclosed' (that, and holes wholly inside
+    the mask take the label of the nearest pixel with depth)."""
+    seed_linked_only: bool = True
+    """Seed only core nodes 3-D connected to a confident keypoint (else every core
+    node within the keypoints' depth span)."""
     seed_min_weight: float = 0.5
     """Lifted keypoints at least this confident pick the seeded components (hidden
     keypoints, predicted with low p, may sit on the surface in front or behind)."""
@@ -217,7 +228,7 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
                                shape=(n, n))
             _, comp = connected_components(graph, directed=False)
             linked = np.isin(comp, comp[i_kp])
-            seed = core_n & linked
+            seed = core_n & linked if cfg.seed_linked_only else core_n.copy()
             seed[i_kp] = True
     if not seed.any():
         seed = core_n if core_n.any() else mask[nv, nu]
@@ -239,6 +250,7 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
                          f"{cfg.penalty_distance!r}")
     d_seed, _ = cKDTree(Q[seed]).query(Q, k=1)
     sink = cfg.background_weight * d_seed / cfg.radius_m
+    sink[~mask[nv, nu]] += cfg.outside_weight
     source = np.where(mask[nv, nu], np.where(linked, cfg.linked_weight, cfg.source_weight), 0.0)
     source[seed] = cfg.seed_weight
     sink[seed] = 0.0
@@ -272,5 +284,21 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
     closed = cv2.morphologyEx(fg_valid.astype(np.uint8), cv2.MORPH_CLOSE,
                               _disk(cfg.fill_px)).astype(bool)
     density = (mask & valid).sum() / max(int(mask.sum()), 1)
-    keep_2d = mask & ~valid if density < cfg.sparse_density else closed & mask & ~valid
+    hole = mask & ~valid
+    if density < cfg.sparse_density:
+        keep_2d = hole
+    else:
+        keep_2d = closed & hole
+        if cfg.holes == "enclosed" and hole.any():
+            # Stereo leaves holes inside objects (textureless faces) that a small
+            # closing cannot bridge.  A hole wholly inside the mask takes the label of
+            # the nearest pixel with depth; a hole that runs out of the mask (open sky
+            # or background the mask bled onto) keeps the closing rule.
+            n, comp = cv2.connectedComponents((region & ~valid).astype(np.uint8), connectivity=8)
+            leaks = np.zeros(n, bool)
+            leaks[np.unique(comp[region & ~valid & ~mask])] = True
+            interior = hole & ~leaks[comp]
+            if interior.any():
+                _, (iy, ix) = distance_transform_edt(~(region & valid), return_indices=True)
+                keep_2d |= interior & fg_valid[iy, ix]
     return fg_valid | keep_2d, points[fg_valid].astype(np.float64)
