@@ -205,7 +205,7 @@ def write_block(path: Path, block: str, name: str) -> None:
     path.write_text(replace_block(old, block, name))
 
 
-def run_benchmarks(out_md: Path | None = None, frames: int = 20) -> str:
+def run_benchmarks(out_md: Path | None = None, frames: int = 40) -> str:
     """Run every benchmark, print its table, and rewrite the bench block of ``out_md``."""
     parts = [
         "Speed, written by `make bench` (`orbitsight bench --out docs/benchmarks.md`).",

@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label", default="oracle", help="name of that block (default oracle)")
     p = sub.add_parser("bench", help="benchmarks; prints a table and writes it to --out")
     p.add_argument("--out", type=Path, default=None, help="markdown file to (re)write")
-    p.add_argument("--frames", type=int, default=20, help="frames to time (default 20)")
+    p.add_argument("--frames", type=int, default=40, help="frames to time (default 40)")
     return parser
 
 
