@@ -73,8 +73,11 @@ class MinCutConfig:
     penalty_distance: str = "lateral"
     """'3d': distance to the nearest seed; 'lateral': the same across the mean
     viewing ray (PCL's x-y plane transposed to the camera frame)."""
-    background_weight: float = 1.0
-    """Scale of the background penalty (sink capacity)."""
+    background_weight: float = 0.15
+    """Scale of the background penalty (sink capacity).  0.15 with outside_weight
+    1.0 on whole generated scenes (seeds 90021-90022, exact depth): clean masks
+    -0.016 mean IoU, degraded +0.097; at 1.0 (no prior) -0.103 and +0.093, because
+    long parts far from the keypoints were cut away."""
     source_weight: float = 0.2
     """Foreground capacity of non-seed nodes inside the detector's mask that are not
     3-D connected to the seeded keypoints (a loose mask on another surface)."""
@@ -82,9 +85,10 @@ class MinCutConfig:
     """Foreground capacity of non-seed mask nodes 3-D connected to the keypoints."""
     seed_weight: float = 1e3
     """Foreground capacity of seeds (effectively hard)."""
-    outside_weight: float = 0.0
+    outside_weight: float = 1.0
     """Extra background capacity of nodes outside the detector's mask (a prior that
-    the 2-D mask is roughly right; 0 is PCL's behaviour)."""
+    the 2-D mask is roughly right; 0 is PCL's behaviour).  Without it the weaker
+    background penalty lets the cut grow onto the structure an object stands on."""
     holes: str = "enclosed"
     """How mask pixels without depth are labelled: 'closing' (kept inside a
     closing of the cut's foreground) or 'enclosed' (that, and holes wholly inside
