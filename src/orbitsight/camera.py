@@ -41,6 +41,21 @@ def project(K: np.ndarray, dist: np.ndarray, points_cam: np.ndarray) -> np.ndarr
     return out
 
 
+def normalized_coords(K: np.ndarray, dist: np.ndarray | None, uv: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels -> (N, 2) undistorted normalised coordinates (x/z, y/z).
+
+    The inverse of ``project``: OpenCV's iterative undistortion when ``dist`` is
+    non-zero, run to 1e-10 so the round trip is exact to micro-pixels.
+    """
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    if dist is not None and np.any(np.asarray(dist) != 0):
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, np.asarray(dist, np.float64),
+                                 R=None, P=None, criteria=criteria)
+        return xy.reshape(-1, 2)
+    return (uv - K[:2, 2]) / np.diag(K)[:2]
+
+
 def pixel_rays(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
     """Unit ray directions (H, W, 3) float64 in the camera frame, one per pixel centre.
 
@@ -49,13 +64,7 @@ def pixel_rays(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int]) -> 
     """
     w, h = image_size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    uv = np.stack([u.ravel(), v.ravel()], axis=1)
-    if np.any(dist != 0):
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=criteria)
-        xy = xy.reshape(-1, 2)
-    else:
-        xy = (uv - K[:2, 2]) / np.diag(K)[:2]
+    xy = normalized_coords(K, dist, np.stack([u.ravel(), v.ravel()], axis=1))
     d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return d.reshape(h, w, 3)

@@ -28,9 +28,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from orbitsight.camera import normalized_coords
 from orbitsight.structures import DepthFrame, Detection, LiftedKeypoints
 
 
@@ -65,14 +65,7 @@ def keypoint_rays(kp_image: np.ndarray, K: np.ndarray, dist: np.ndarray | None) 
 
     Same undistortion as ``camera.pixel_rays`` (OpenCV's iterative inverse).
     """
-    uv = np.asarray(kp_image, np.float64).reshape(-1, 2)
-    dist = np.zeros(5) if dist is None else np.asarray(dist, np.float64)
-    if np.any(dist != 0):
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=crit)
-        xy = xy.reshape(-1, 2)
-    else:
-        xy = (uv - K[:2, 2]) / np.diag(K)[:2]
+    xy = normalized_coords(K, dist, kp_image)
     return np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
 
 
