@@ -36,3 +36,10 @@ def test_bad_template_file_is_one_line(tmp_path, capsys, edit, message):
 def test_missing_template_file(tmp_path, capsys):
     assert main(["templates", str(tmp_path / "none.json")]) == 2
     assert "none.json" in capsys.readouterr().err
+
+
+def test_run_names_a_missing_recording(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope"), "--out", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope: no such recording folder" in err[0]
+    assert not (tmp_path / "res").exists()

@@ -131,11 +131,14 @@ def _run_templates(a) -> int:
 def _run_depth(a) -> int:
     from orbitsight.stereo import run_depth
 
-    print(run_depth(a.recording, a.out, progress=not a.quiet))
+    print(run_depth(a.recording, a.out, progress=not a.quiet, overwrite=a.overwrite))
     return 0
 
 
 def _detector(a):
+    from orbitsight.io.recording import Recording
+
+    Recording(a.recording)  # a missing or malformed recording is named first
     if a.detector == "oracle":
         from orbitsight.detect.oracle import DEGRADED, OracleConfig, OracleDetector
 
@@ -205,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path)
     p.add_argument("--out", type=Path, required=True,
                    help="folder to write (depth/, left/, rig.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("run", help="the pipeline on a recording: detections.json, frames.jsonl")
     p.add_argument("recording", type=Path)
