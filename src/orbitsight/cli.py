@@ -154,9 +154,11 @@ def _frames_arg(a) -> list[int] | None:
 
 
 def _run_run(a) -> int:
-    from orbitsight.pipeline import run_recording
+    from orbitsight.fit import FitConfig
+    from orbitsight.pipeline import PipelineConfig, run_recording
 
-    out = run_recording(a.recording, a.out, _detector(a), frames=_frames_arg(a),
+    cfg = PipelineConfig(fit=FitConfig(cloud_only=a.cloud_fit))
+    out = run_recording(a.recording, a.out, _detector(a), cfg, frames=_frames_arg(a),
                         progress=not a.quiet)
     print(out)
     return 0
@@ -217,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the 2-D detections come from (default oracle)")
     p.add_argument("--degrade", action="store_true",
                    help="oracle only: keypoint noise 2 px, degraded masks, dropped keypoints")
+    p.add_argument("--cloud-fit", action="store_true",
+                   help="fit objects with fewer than 3 keypoints from their point cloud "
+                   "(off by default: unreliable for round and flat classes)")
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("eval", help="score a results folder against a recording's ground truth")

@@ -10,6 +10,7 @@ from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.structures import DepthFrame, Detection, LiftedKeypoints, RefinedObject
 
 EYE = np.eye(4)
+OLD = FitConfig(cloud_only=False)  # the keypoint-only skips (cloud-only fits: test_fit_cloud)
 
 
 def _inputs(cls="oru_box", seed=0):
@@ -63,7 +64,7 @@ def test_nan_depth_under_the_keypoints():
     pts = depth.points_cam.copy()
     pts[~np.isfinite(z)] = np.nan
     lifted = lift_keypoints(det, DepthFrame(depth=z, points_cam=pts))
-    out = fit_object(det, lifted, refined, EYE)
+    out = fit_object(det, lifted, refined, EYE, OLD)
     assert isinstance(out, Skip) and out.reason == "too few keypoints with depth (0 < 3)"
 
 
@@ -72,7 +73,7 @@ def test_keypoints_outside_the_image():
     kp = det.keypoints.copy()
     kp[:, :2] = (-50.0, 900.0)
     lifted = lift_keypoints(_with(det, keypoints=kp), depth)
-    out = fit_object(det, lifted, refined, EYE)
+    out = fit_object(det, lifted, refined, EYE, OLD)
     assert isinstance(out, Skip) and out.reason == "too few keypoints with depth (0 < 3)"
 
 
@@ -83,7 +84,7 @@ def test_two_keypoints_are_too_few():
     valid[keep] = True
     two = LiftedKeypoints(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
                           np.where(valid, lifted.weight, 0.0))
-    out = fit_object(det, two, refined, EYE)
+    out = fit_object(det, two, refined, EYE, OLD)
     assert isinstance(out, Skip) and out.reason == "too few keypoints with depth (2 < 3)"
 
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from orbitsight.catalog import get_template
 from orbitsight.errors import TemplateError
+from orbitsight.fit.cloud import cloud_hypotheses, extent_mask, extents_from_cloud
 from orbitsight.fit.joint import (
     JointConfig,
     finite_rows,
@@ -60,6 +61,18 @@ class FitConfig:
     max_median_m: float = 0.015
     """A fit whose median absolute signed distance exceeds this did not converge, metres
     (the median, as a few stray points of a neighbour must not fail a good fit)."""
+    cloud_only: bool = False
+    """Fewer than 3 keypoints with depth: fit from the refined cloud (``fit.cloud``)
+    with the 1-2 keypoints as constraints, instead of skipping.  Off by default: on
+    unseen scenes it places grapple fixtures and handrails well but fuel tanks and
+    solar panels badly (median rotation 77-134 deg, docs/fitting.md section 7), and a
+    wrong model is worse for a planner than a stated skip."""
+    cloud_starts: int = 4
+    """Cloud-only fit: best-scored PCA hypotheses refined briefly."""
+    cloud_start_max_nfev: int = 10
+    """Residual evaluations per scale of each brief refinement."""
+    cloud_coarse_scales_m: tuple[float, ...] = (0.03,)
+    """Wider soft-L1 scales of the brief refinements (rough PCA starts), metres."""
 
 
 @dataclass(frozen=True)
@@ -107,7 +120,7 @@ def fit_object(
     obs = np.where(valid[:, None], obs, 0.0)
     n = int(valid.sum())
     if n < 2:
-        return Skip(f"too few keypoints with depth ({n} < 3)", index)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -121,7 +134,7 @@ def fit_object(
         if continuous:  # the roll about the line is the symmetry: one start is enough
             starts = starts[:1]
     elif n < 3:
-        return Skip(f"too few keypoints with depth ({n} < 3)", index)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -139,8 +152,23 @@ def fit_object(
         R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
         starts = [(R, t)]
 
+    best = _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg)
+    med = best.median_abs_sdf_m
+    if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
+        return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
+                    f"limit {cfg.max_median_m:.3f} m)", index)
+    return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line))
+
+
+def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: FitConfig,
+            prior_mask=None):
+    """Joint fits from ``starts`` (the best ``roll_candidates`` by initial cost), the
+    cloud-measured sizes again at the best one's pose: the best JointResult.
+    ``prior_mask`` (P,) adds parameters tied to their start (cloud-only extents)."""
     results = []
     from_cloud = cloud_param_mask(tpl.name)
+    if prior_mask is not None:
+        from_cloud = from_cloud | prior_mask
     # the joint fit's point subset, drawn once (refine_joint and robust_cost draw the
     # same subset from it again: a no-op); size_from_cloud keeps every point
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
@@ -168,17 +196,51 @@ def fit_object(
                                 cfg=jcfg)
         else:
             best = replace(best, params=p_cloud)
+    return best
+
+
+def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> ObjectEstimate:
     med = best.median_abs_sdf_m
-    if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
-        return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
-                    f"limit {cfg.max_median_m:.3f} m)", index)
     T_cam_obj = best.T_cam_obj
     T_world_obj = np.asarray(T_world_cam, np.float64) @ T_cam_obj
     return ObjectEstimate(
         class_name=tpl.name, category_id=int(tpl.category_id), score=float(det.score),
         params=best.params, T_cam_obj=T_cam_obj, T_world_obj=T_world_obj, detection=index,
         residual_m=best.rms_sdf_m,
-        extra={"keypoints_used": int(inliers.sum()), "nfev": best.nfev,
+        extra={"keypoints_used": used, "nfev": best.nfev,
                "median_abs_sdf_m": med,
-               "axis_only": bool(model_line)},
+               "axis_only": axis_only, **extra},
     )
+
+
+def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
+                n: int) -> ObjectEstimate | Skip:
+    """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
+    each refined briefly (the 0-2 keypoints as constraints), the best refined fully."""
+    few = f"too few keypoints with depth ({n} < 3)"
+    if not cfg.cloud_only:
+        return Skip(few, index)
+    params = tpl.default_params()
+    if n >= 2:
+        params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
+    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
+    starts = cloud_hypotheses(tpl.name, params, sub, obs, valid, cfg.joint,
+                              keep=max(cfg.cloud_starts, 1))
+    quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
+                    coarse_sdf_scales_m=cfg.cloud_coarse_scales_m)
+    from_cloud = cloud_param_mask(tpl.name)
+    brief = []
+    for R, t in starts:
+        p0 = size_from_cloud(tpl.name, params, (pts - t) @ R)
+        brief.append(refine_joint(tpl.name, R, t, p0, sub, obs, valid, weight, kp_inlier=valid,
+                                  prior=p0, prior_mask=from_cloud, cfg=quick))
+    b = min(brief, key=lambda r: r.cost)
+    R = b.T_cam_obj[:3, :3]
+    p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
+    best = _refine(tpl, pts, obs, valid, weight, [(R, t)], p_ext, np.arange(len(obs)), valid,
+                   cfg, prior_mask=extent_mask(tpl.name))
+    med = best.median_abs_sdf_m
+    if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
+        return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| {med:.3f} m, "
+                    f"limit {cfg.max_median_m:.3f} m)", index)
+    return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True)

@@ -1,0 +1,67 @@
+"""Fewer than 3 keypoints with depth: the cloud-only fit (``fit.cloud``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scenes as S
+
+from orbitsight.fit import FitConfig, Skip, fit_object
+from orbitsight.refine import lift_keypoints, refine_mask
+from orbitsight.structures import LiftedKeypoints, RefinedObject
+
+EYE = np.eye(4)
+
+
+def _keep(lifted: LiftedKeypoints, n: int) -> LiftedKeypoints:
+    """Only the first n valid keypoints (confident ones first)."""
+    idx = np.flatnonzero(lifted.valid)
+    idx = idx[np.argsort(-lifted.weight[idx], kind="stable")][:n]
+    valid = np.zeros_like(lifted.valid)
+    valid[idx] = True
+    return LiftedKeypoints(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
+                           np.where(valid, lifted.weight, 0.0))
+
+
+def _inputs(cls: str, seed: int):
+    fr, params, T = S.scene(cls, seed)
+    det = S.detection(fr, np.random.default_rng(seed), kp_sigma=0.0, mask_mode="clean",
+                      hidden_p=0.0)
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    return det, lifted, refine_mask(det, depth, lifted), params, T
+
+
+# (class, seed, keypoints kept, translation tolerance m).  With no keypoint the box's
+# extent along the view axis is not seen (its far faces are hidden): H stays at its
+# start and the centre moves by half the difference along the ray (3.7 cm here).
+CLOUD = FitConfig(cloud_only=True)
+CASES = [("oru_box", 0, 2, 0.01), ("oru_box", 0, 0, 0.05), ("grapple_fixture", 0, 2, 0.01),
+         ("handrail", 0, 0, 0.02), ("antenna_dish", 1, 0, 0.01), ("solar_panel", 0, 0, 0.03)]
+
+
+@pytest.mark.parametrize(("cls", "seed", "n", "tol_m"), CASES)
+def test_cloud_only_fit_on_exact_depth(cls, seed, n, tol_m):
+    det, lifted, refined, _, T = _inputs(cls, seed)
+    est = fit_object(det, _keep(lifted, n), refined, EYE, CLOUD)
+    assert not isinstance(est, Skip), est
+    assert est.extra["cloud_only"] and est.extra["keypoints_used"] == n
+    rot = S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3])
+    trans = float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
+    assert rot < 3.0 and trans < tol_m, (rot, trans)
+
+
+def test_cloud_only_off_gives_the_old_skip():
+    det, lifted, refined, _, _ = _inputs("oru_box", 0)
+    out = fit_object(det, _keep(lifted, 2), refined, EYE, FitConfig(cloud_only=False))
+    assert out == Skip("too few keypoints with depth (2 < 3)", 0)
+
+
+def test_cloud_that_supports_no_fit_is_skipped_with_a_reason():
+    det, lifted, refined, _, _ = _inputs("oru_box", 0)
+    rng = np.random.default_rng(0)
+    junk = RefinedObject(refined.mask, rng.normal(size=(500, 3)) * 0.5 + (0.0, 0.0, 1.8))
+    out = fit_object(det, _keep(lifted, 0), junk, EYE, CLOUD, index=2)
+    assert isinstance(out, Skip) and out.detection_index == 2
+    assert out.reason.startswith("too few keypoints with depth (0 < 3) and the cloud-only "
+                                 "fit did not converge (median |sdf| "), out.reason
