@@ -50,6 +50,16 @@ def draw_ground_truth(image: np.ndarray, record: dict) -> np.ndarray:
     return out
 
 
+def _write_tiles(tiles: list[np.ndarray], columns: int, out_png: str | Path) -> Path:
+    """Grid equal-sized RGB tiles row by row (blank tiles pad the last row); write PNG."""
+    columns = max(1, min(columns, len(tiles)))
+    while len(tiles) % columns:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    write_png_atomic(Path(out_png), np.concatenate(rows, axis=0))
+    return Path(out_png)
+
+
 def contact_sheet(recording: str | Path, out_png: str | Path, n: int = 6,
                   columns: int = 3, with_raw: bool = True) -> Path:
     """Tile ``n`` evenly spaced frames (left image | left image with ground truth)."""
@@ -67,13 +77,7 @@ def contact_sheet(recording: str | Path, out_png: str | Path, n: int = 6,
         cv2.putText(tile, f"frame {f}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
-    columns = max(1, min(columns, len(tiles)))
-    while len(tiles) % columns:
-        tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
-    sheet = np.concatenate(rows, axis=0)
-    write_png_atomic(Path(out_png), sheet)
-    return Path(out_png)
+    return _write_tiles(tiles, columns, out_png)
 
 
 def draw_estimates(image: np.ndarray, objects: list[dict], K: np.ndarray,
@@ -126,9 +130,4 @@ def estimates_sheet(recording: str | Path, results: str | Path, out_png: str | P
         cv2.putText(tile, label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
                     cv2.LINE_AA)
         tiles.append(tile)
-    columns = max(1, min(columns, len(tiles)))
-    while len(tiles) % columns:
-        tiles.append(np.zeros_like(tiles[0]))
-    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
-    write_png_atomic(Path(out_png), np.concatenate(rows, axis=0))
-    return Path(out_png)
+    return _write_tiles(tiles, columns, out_png)

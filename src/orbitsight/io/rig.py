@@ -123,7 +123,8 @@ def _matrix(value, shape, where: str) -> np.ndarray:
 def _check_K(K: np.ndarray, size: tuple[int, int], where: str) -> None:
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise CalibrationError(f"{where}: focal lengths must be positive, got {K[0, 0]}, {K[1, 1]}")
-    if K[2].tolist() != [0.0, 0.0, 1.0] or K[1, 0] != 0 or K[0, 1] != 0 and abs(K[0, 1]) > K[0, 0]:
+    # a small skew K[0, 1] is allowed; anything else off the pattern is not
+    if K[2].tolist() != [0.0, 0.0, 1.0] or K[1, 0] != 0 or abs(K[0, 1]) > K[0, 0]:
         raise CalibrationError(f"{where}: not an intrinsic matrix [[fx,0,cx],[0,fy,cy],[0,0,1]]")
     w, h = size
     if not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):

@@ -36,12 +36,16 @@ def _mat(T: np.ndarray) -> list:
     return np.round(np.asarray(T, dtype=np.float64), 9).tolist()
 
 
+def _mask_fields(mask: np.ndarray) -> dict:
+    """area, bbox (None when empty) and RLE segmentation of one visible mask."""
+    return {"area": int(mask.sum()), "bbox": mask_bbox(mask), "segmentation": encode_mask(mask)}
+
+
 def frame_record(fr, frame: int, time: float) -> dict:
     """Everything the ground truth says about one rendered frame, as JSON."""
     inst = fr.instances_left
     targets = []
     for t in fr.targets:
-        mask = inst == t.id
         targets.append(
             {
                 "id": int(t.id),
@@ -50,9 +54,7 @@ def frame_record(fr, frame: int, time: float) -> dict:
                 "params": {k: float(v) for k, v in t.params.items()},
                 "T_cam_obj": _mat(t.T_cam_obj),
                 "T_world_obj": _mat(t.T_world_obj),
-                "area": int(mask.sum()),
-                "bbox": mask_bbox(mask),
-                "segmentation": encode_mask(mask),
+                **_mask_fields(inst == t.id),
                 "keypoints": [
                     [round(float(x), 4), round(float(y), 4), int(v)]
                     for (x, y), v in zip(t.keypoints_image, t.keypoints_visibility, strict=True)
@@ -62,17 +64,8 @@ def frame_record(fr, frame: int, time: float) -> dict:
         )
     obstacles = []
     for o in fr.obstacles:
-        mask = inst == o.id
-        obstacles.append(
-            {
-                "id": int(o.id),
-                "kind": o.kind,
-                "T_world_obj": _mat(o.T_world_obj),
-                "area": int(mask.sum()),
-                "bbox": mask_bbox(mask),
-                "segmentation": encode_mask(mask),
-            }
-        )
+        obstacles.append({"id": int(o.id), "kind": o.kind, "T_world_obj": _mat(o.T_world_obj),
+                          **_mask_fields(inst == o.id)})
     return {
         "frame": frame,
         "time": time,
