@@ -1,0 +1,71 @@
+"""The 3-D map's containers, shared by the fusion (map/fusion.py, map/obstacles.py)
+and the exports and queries (map/export.py, map/query.py).
+
+All poses are in the world frame (formats.md): ``T_world_obj`` places the class's
+template frame (catalog.md), so a map object at any lod is rebuilt from
+``class_name``, ``params`` and ``T_world_obj`` alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MapObject:
+    """A recognised target fused over frames: a replacing model in the world."""
+
+    id: int
+    """Stable map id (unique across objects and obstacles of one map)."""
+    class_name: str
+    category_id: int
+    score: float
+    """Mean detection score over the observations."""
+    observations: int
+    """Frames in which a detection was associated with this object."""
+    params: dict[str, float]
+    """Filtered template parameters, inside the catalog ranges."""
+    T_world_obj: np.ndarray
+    """(4, 4) float64 filtered pose."""
+    pose_std: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
+    """(6,) float64 standard deviation of the pose: rotation vector (rad), then
+    translation (m), world axes."""
+    param_std: dict[str, float] = field(default_factory=dict)
+    """Standard deviation of each parameter, metres."""
+    first_frame: int = -1
+    last_frame: int = -1
+    moving: bool = False
+    """True when the object's track shows motion (it is then tracked, not averaged)."""
+
+
+@dataclass
+class MapObstacle:
+    """Something in the workspace that is neither a target nor the background."""
+
+    id: int
+    points: np.ndarray
+    """(N, 3) float64 world points, downsampled."""
+    T_world_box: np.ndarray
+    """(4, 4) float64 pose of the oriented bounding box's centre and axes."""
+    size: np.ndarray
+    """(3,) float64 box side lengths along its axes, metres."""
+    hull_vertices: np.ndarray
+    """(V, 3) float64 convex hull vertices, world."""
+    hull_faces: np.ndarray
+    """(F, 3) int64 convex hull triangles (outward)."""
+    observations: int = 1
+    first_frame: int = -1
+    last_frame: int = -1
+
+
+@dataclass
+class SceneMap:
+    """The fused world-frame map of the swept area."""
+
+    frames_processed: int = 0
+    objects: list[MapObject] = field(default_factory=list)
+    obstacles: list[MapObstacle] = field(default_factory=list)
+    free_space: object | None = None
+    """Optional voxel map (map/voxel.py) that knows free, occupied and unknown space."""
