@@ -209,6 +209,9 @@ def planning_scene_msg(objects: list[CollisionObject], name: str = "orbitsight")
     for co in objects:
         cos.append({
             "header": {"frame_id": FRAME_ID},
+            # first, on its own line: ros2 CLI tools cannot set a byte field from an int
+            # (ros2/ros2cli#760); ADD is the default, so deleting the line keeps the meaning
+            "operation": ADD,
             "pose": _pose_msg((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
             "id": co.id,
             "primitives": [{"type": SOLID_TYPES[s.kind],
@@ -216,7 +219,6 @@ def planning_scene_msg(objects: list[CollisionObject], name: str = "orbitsight")
             "primitive_poses": [_pose_msg(s.position, s.quat_xyzw) for s in co.shapes],
             "subframe_names": [n for n, _, _ in co.subframes],
             "subframe_poses": [_pose_msg(p, q) for _, p, q in co.subframes],
-            "operation": ADD,
         })
         if co.shapes and any(co.shapes[0].color):
             r, g, b, a = co.shapes[0].color
