@@ -86,6 +86,19 @@ def test_approach_is_the_outward_normal_in_the_world(data, scene, class_name, ke
                                atol=1e-8)
 
 
+def test_keypoints_and_approach_do_not_depend_on_the_lod(data, scene):
+    coarse = scene_dict(scene, lod=0)
+    assert [o["keypoints"] for o in coarse["objects"]] == [o["keypoints"] for o in data["objects"]]
+
+
+def test_obstacle_hull_is_written_only_where_there_is_one(data, scene):
+    hull, box = data["obstacles"]
+    assert len(hull["hull"]["faces"]) == len(scene.obstacles[0].hull_faces)
+    np.testing.assert_allclose(hull["hull"]["vertices"], scene.obstacles[0].hull_vertices,
+                               atol=TOL["xyz"])
+    assert "hull" not in box and box["points"] == []
+
+
 def test_corners_mounts_and_hinges_have_no_approach(data):
     for o in data["objects"]:
         for kp in o["keypoints"].values():

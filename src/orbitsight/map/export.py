@@ -112,20 +112,23 @@ def object_dict(obj: MapObject, lod: int = 2) -> dict:
 
 
 def obstacle_dict(obs: MapObstacle) -> dict:
-    """One ``obstacles`` entry of scene.json (formats.md fields first, then the hull)."""
+    """One ``obstacles`` entry of scene.json (formats.md fields, then extras; ``hull``
+    only where the obstacle has one)."""
     T, size = obstacle_box(obs)
     points = np.asarray(obs.points, dtype=np.float64).reshape(-1, 3)
-    hull = obstacle_mesh_world(obs)
-    return {
+    out = {
         "id": int(obs.id),
         "points": _arr(points, f"obstacle {obs.id} points"),
         "obb": {"T_world_box": _pose(T), "size": _arr(size, f"obstacle {obs.id} size")},
-        "hull": {"vertices": _arr(hull.vertices, f"obstacle {obs.id} hull"),
-                 "faces": np.asarray(hull.faces, dtype=np.int64).tolist()},
         "observations": int(obs.observations),
         "first_frame": int(obs.first_frame),
         "last_frame": int(obs.last_frame),
     }
+    if len(np.asarray(obs.hull_faces).reshape(-1, 3)) >= 4:  # else the box stands in
+        hull = obstacle_mesh_world(obs)
+        out["hull"] = {"vertices": _arr(hull.vertices, f"obstacle {obs.id} hull"),
+                       "faces": np.asarray(hull.faces, dtype=np.int64).tolist()}
+    return out
 
 
 def _check_ids(scene: SceneMap) -> None:

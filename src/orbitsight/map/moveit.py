@@ -147,7 +147,8 @@ def object_collision(obj: MapObject, lod: int = 2) -> CollisionObject:
 
 
 def obstacle_collision(obs: MapObstacle) -> CollisionObject:
-    """One collision object: the obstacle's oriented box as a BOX."""
+    """One collision object: the obstacle's oriented box as a BOX (sides of at least
+    0.1 mm, so that a flat obstacle stays a valid shape)."""
     T, size = obstacle_box(obs)
     rgba = tuple(c / 255.0 for c in OBSTACLE_COLOUR)
     shape = SolidShape("box", np.maximum(size, 1e-4), T[:3, 3].copy(),
