@@ -33,8 +33,8 @@ EVAL_SEED ?= 90001
 EVAL_FRAMES ?= 40
 eval: $(STAMP)
 	$(PY) -m orbitsight generate --out $(OUT)/eval/rec --frames $(EVAL_FRAMES) --seed $(EVAL_SEED) --workers 2 --overwrite --quiet
-	$(PY) -m orbitsight run $(OUT)/eval/rec --out $(OUT)/eval/res-stereo --degrade --quiet
+	$(PY) -m orbitsight run $(OUT)/eval/rec --out $(OUT)/eval/res-stereo --detector oracle --degrade --quiet
 	$(PY) -m orbitsight eval $(OUT)/eval/rec $(OUT)/eval/res-stereo --md docs/benchmarks.md --label oracle-stereo
 	$(PY) -m orbitsight generate --out $(OUT)/eval/rec-rgbd --frames $(EVAL_FRAMES) --seed $(EVAL_SEED) --depth --workers 2 --overwrite --quiet
-	$(PY) -m orbitsight run $(OUT)/eval/rec-rgbd --out $(OUT)/eval/res-rgbd --degrade --quiet
+	$(PY) -m orbitsight run $(OUT)/eval/rec-rgbd --out $(OUT)/eval/res-rgbd --detector oracle --degrade --quiet
 	$(PY) -m orbitsight eval $(OUT)/eval/rec-rgbd $(OUT)/eval/res-rgbd --md docs/benchmarks.md --label oracle-rgbd

@@ -22,7 +22,7 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-"$VENV/bin/python" -m pip install -q -e ".[dev]" 2>&1 | grep -v "^WARNING: Location" || true
+"$VENV/bin/python" -m pip install -q -e ".[dev,train]" 2>&1 | grep -v "^WARNING: Location" || true
 "$VENV/bin/python" -c "import orbitsight, open3d, cv2, trimesh, pycocotools" \
   || { echo "setup: the environment does not import; see the pip output above" >&2; exit 1; }
 touch "$VENV/.installed"

@@ -144,9 +144,9 @@ def _detector(a):
 
         cfg = DEGRADED if a.degrade else OracleConfig()
         return OracleDetector(a.recording, cfg)
-    raise OrbitsightError(
-        "the network detector is not available yet (issue 4); use --detector oracle"
-    )
+    from orbitsight.net.runtime import NetworkDetector
+
+    return NetworkDetector(a.model)
 
 
 def _frames_arg(a) -> list[int] | None:
@@ -185,6 +185,67 @@ def _run_eval(a) -> int:
     return 0
 
 
+def _need_torch(what: str) -> None:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise OrbitsightError(f"{what} needs PyTorch: pip install -e '.[train]'") from None
+
+
+def _run_train(a) -> int:
+    _need_torch("orbitsight train")
+    from orbitsight.net.train import TrainConfig, train
+
+    cfg = TrainConfig(data=[str(d) for d in a.data], out=str(a.out),
+                      val=str(a.val) if a.val else None, val_frames=a.val_frames,
+                      epochs=a.epochs, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
+                      resume=not a.no_resume, max_steps=a.max_steps)
+    print(train(cfg, progress=not a.quiet))
+    return 0
+
+
+def _run_export(a) -> int:
+    if a.int8_from is None:
+        _need_torch("orbitsight export")
+        from orbitsight.net.export import export_onnx
+
+        print(export_onnx(a.checkpoint, a.out))
+    if a.int8 is not None:
+        from orbitsight.net.export import quantize_int8
+
+        if not a.calib:
+            raise OrbitsightError("--int8 needs --calib RECORDING (generated frames)")
+        src = a.int8_from or a.out
+        print(quantize_int8(src, a.int8, a.calib, frames=a.calib_frames))
+    return 0
+
+
+def _add_net(sub) -> None:
+    p = sub.add_parser("train", help="train the network on generated recordings")
+    p.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="recordings, or folders of scene_* recordings")
+    p.add_argument("--out", type=Path, default=Path("runs/net"), help="run folder")
+    p.add_argument("--val", type=Path, default=None, help="held-out recording scored each epoch")
+    p.add_argument("--val-frames", type=int, default=40)
+    p.add_argument("--epochs", type=int, default=12)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="data-loading processes")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after N steps (smoke)")
+    p.add_argument("--no-resume", action="store_true", help="ignore OUT/last.pt")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p = sub.add_parser("export", help="a training checkpoint to ONNX (and INT8)")
+    p.add_argument("checkpoint", type=Path, nargs="?", help="best.pt or last.pt of a run")
+    p.add_argument("--out", type=Path, required=True, help="FP32 ONNX file to write")
+    p.add_argument("--int8", type=Path, default=None, help="also write a static INT8 model")
+    p.add_argument("--int8-from", type=Path, default=None,
+                   help="quantise this existing FP32 ONNX instead of exporting")
+    p.add_argument("--calib", type=Path, nargs="*", default=[],
+                   help="recordings whose frames calibrate INT8")
+    p.add_argument("--calib-frames", type=int, default=64)
+
+
 def _run_bench(a) -> int:
     from orbitsight.bench import run_benchmarks
 
@@ -196,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="orbitsight", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_generate(sub)
+    _add_net(sub)
     p = sub.add_parser("sheet", help="contact sheet of a recording with its ground truth")
     p.add_argument("recording", type=Path)
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
@@ -215,8 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the pipeline on a recording: detections.json, frames.jsonl")
     p.add_argument("recording", type=Path)
     p.add_argument("--out", type=Path, required=True, help="results folder")
-    p.add_argument("--detector", choices=["oracle", "network"], default="oracle",
-                   help="where the 2-D detections come from (default oracle)")
+    p.add_argument("--detector", choices=["oracle", "network"], default="network",
+                   help="where the 2-D detections come from (default network)")
+    p.add_argument("--model", type=Path, default=None,
+                   help="network only: ONNX model (default the shipped one)")
     p.add_argument("--degrade", action="store_true",
                    help="oracle only: keypoint noise 2 px, degraded masks, dropped keypoints")
     p.add_argument("--cloud-fit", action="store_true",
@@ -240,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
 COMMANDS = {
     "generate": _run_generate, "sheet": _run_sheet, "demo": _run_demo,
     "templates": _run_templates, "depth": _run_depth, "run": _run_run, "eval": _run_eval,
-    "bench": _run_bench,
+    "bench": _run_bench, "train": _run_train, "export": _run_export,
 }
 
 

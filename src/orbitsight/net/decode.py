@@ -1,0 +1,159 @@
+"""Decoding of the network's plain tensors into detections, in NumPy.
+
+The one post-processor that the PyTorch path and the ONNX Runtime path both
+call: class scores -> Fast NMS per class -> masks (prototypes x coefficients,
+cropped to the box) -> keypoints from the class's keypoint maps gated by the
+instance's mask, sub-pixel by a parabola through the peak.
+
+Network outputs for one image (batch dimension removed):
+  scores (A, C) logits; boxes (A, 4) box regression; coefs (A, k) mask
+  coefficients in [-1, 1]; protos (k, Hp, Wp) prototypes; keypoint_maps
+  (Ktot, Hp, Wp) logits, one channel per (class, keypoint).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from orbitsight.net.anchors import anchors_cxcywh, box_iou, decode_boxes
+from orbitsight.net.config import DecodeConfig, NetConfig
+
+OUTPUT_NAMES = ("scores", "boxes", "coefs", "protos", "keypoint_maps")
+
+
+@dataclass(frozen=True)
+class RawDetection:
+    """One decoded detection, camera-image pixels."""
+
+    category_id: int
+    score: float
+    box: np.ndarray
+    """(4,) float64 x0, y0, x1, y1, camera-image pixels."""
+    mask: np.ndarray
+    """(H, W) bool, camera image."""
+    keypoints: np.ndarray
+    """(k, 3) float64 (x, y, p), camera-image pixels, catalog order."""
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def fast_nms(boxes: np.ndarray, scores: np.ndarray, iou: float, top_k: int) -> np.ndarray:
+    """YOLACT's Fast NMS for one class: indices (into the inputs) kept, best first.
+
+    A box is dropped when any higher-scored box overlaps it by more than ``iou``,
+    whether or not that box was itself dropped (the matrix form, no loop)."""
+    order = np.argsort(-scores, kind="stable")[:top_k]
+    if len(order) == 0:
+        return order
+    m = np.triu(box_iou(boxes[order], boxes[order]), k=1)
+    return order[m.max(0, initial=0.0) <= iou]
+
+
+def _mask_roi(logits: np.ndarray, box_img: np.ndarray, size: tuple[int, int],
+              img_per_map: float) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """Bilinear upsampling of one instance's mask logits inside its box only."""
+    w, h = size
+    u0, v0 = max(int(np.floor(box_img[0])), 0), max(int(np.floor(box_img[1])), 0)
+    u1, v1 = min(int(np.ceil(box_img[2])), w), min(int(np.ceil(box_img[3])), h)
+    if u1 <= u0 or v1 <= v0:
+        return np.zeros((0, 0), np.float32), (0, 0, 0, 0)
+    s = 1.0 / img_per_map
+    # map coordinate of camera pixel (u, v): (u + 0.5) * s - 0.5 (pixel centres)
+    M = np.float32([[s, 0, (u0 + 0.5) * s - 0.5], [0, s, (v0 + 0.5) * s - 0.5]])
+    roi = cv2.warpAffine(logits, M, (u1 - u0, v1 - v0),
+                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_REPLICATE)
+    return roi, (u0, v0, u1, v1)
+
+
+def _peak_subpixel(h: np.ndarray, y: int, x: int) -> tuple[float, float]:
+    def off(a: float, b: float, c: float) -> float:
+        curv = a - 2 * b + c
+        return float(np.clip(0.5 * (a - c) / curv, -0.5, 0.5)) if curv < 0 else 0.0
+
+    H, W = h.shape
+    dx = off(h[y, x - 1], h[y, x], h[y, x + 1]) if 0 < x < W - 1 else 0.0
+    dy = off(h[y - 1, x], h[y, x], h[y + 1, x]) if 0 < y < H - 1 else 0.0
+    return x + dx, y + dy
+
+
+def decode_keypoints(maps: np.ndarray, gate: np.ndarray, img_per_map: float) -> np.ndarray:
+    """(k, Hp, Wp) keypoint logits of one class and an (Hp, Wp) bool gate ->
+    (k, 3) (x, y, p) in camera pixels; rows of zeros when the gate is empty."""
+    out = np.zeros((len(maps), 3))
+    ys, xs = np.nonzero(gate)
+    if len(ys) == 0:
+        return out
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    g = gate[y0:y1, x0:x1]
+    for j, full in enumerate(maps):
+        h = full[y0:y1, x0:x1]
+        flat = np.where(g, h, -np.inf).argmax()
+        yy, xx = divmod(int(flat), h.shape[1])
+        px, py = _peak_subpixel(full, y0 + yy, x0 + xx)
+        out[j] = ((px + 0.5) * img_per_map - 0.5, (py + 0.5) * img_per_map - 0.5,
+                  _sigmoid(float(h[yy, xx])))
+    return out
+
+
+def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
+           cfg: DecodeConfig | None = None) -> list[RawDetection]:
+    """One image's network outputs (see the module docstring) -> detections, best first."""
+    cfg = cfg or DecodeConfig()
+    if not isinstance(outputs, dict):
+        outputs = dict(zip(OUTPUT_NAMES, outputs, strict=True))
+    scores = _sigmoid(outputs["scores"].astype(np.float32))
+    A, C = scores.shape
+    anchors = anchors_cxcywh(net)
+    if len(anchors) != A:
+        raise ValueError(f"network gave {A} anchors, the config expects {len(anchors)}")
+    cand_idx, cand_cls = np.nonzero(scores > cfg.score_threshold)
+    if len(cand_idx) == 0:
+        return []
+    boxes_all = decode_boxes(outputs["boxes"][cand_idx], anchors[cand_idx])
+    cand_score = scores[cand_idx, cand_cls]
+    keep = []
+    for c in np.unique(cand_cls):
+        sel = np.nonzero(cand_cls == c)[0]
+        keep.extend(sel[fast_nms(boxes_all[sel], cand_score[sel], cfg.nms_iou, cfg.top_k)])
+    keep = np.asarray(keep, np.int64)
+    keep = keep[np.argsort(-cand_score[keep], kind="stable")][: cfg.max_detections]
+
+    protos = outputs["protos"].astype(np.float32)
+    k, Hp, Wp = protos.shape
+    kp_maps = outputs["keypoint_maps"].astype(np.float32)
+    img_per_map = net.proto_stride / net.input_scale
+    W, H = net.image_size
+    thr = float(np.log(cfg.mask_threshold / (1 - cfg.mask_threshold)))
+    wpx, hpx = net.input_size
+    dets = []
+    for i in keep:
+        c = int(cand_cls[i])
+        box_in = np.clip(boxes_all[i], 0, [wpx, hpx, wpx, hpx])
+        logits = (outputs["coefs"][cand_idx[i]].astype(np.float32) @ protos.reshape(k, -1))
+        logits = logits.reshape(Hp, Wp)
+        box_img = box_in / net.input_scale
+        roi, (u0, v0, u1, v1) = _mask_roi(logits, box_img, (W, H), img_per_map)
+        mask = np.zeros((H, W), bool)
+        if roi.size:
+            mask[v0:v1, u0:u1] = roi > thr
+        if not mask.any():
+            continue
+        # gate at map resolution: the cropped instance mask, dilated
+        bm = np.floor(box_in / net.proto_stride).astype(int)
+        gate = np.zeros((Hp, Wp), bool)
+        gate[max(bm[1], 0):bm[3] + 1, max(bm[0], 0):bm[2] + 1] = True
+        gate &= logits > thr
+        if cfg.keypoint_gate_px:
+            r = cfg.keypoint_gate_px
+            gate = cv2.dilate(gate.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        off = net.keypoint_offset(c + 1)
+        kps = decode_keypoints(kp_maps[off: off + net.keypoint_counts[c]], gate, img_per_map)
+        dets.append(RawDetection(c + 1, float(cand_score[i]), box_img.astype(np.float64),
+                                 mask, kps))
+    return dets
