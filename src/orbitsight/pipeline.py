@@ -2,7 +2,8 @@
 
 This is the only module that knows the order of the method's stages:
 depth (1) -> detection (2) -> keypoint lifting and min-cut refinement (3) ->
-pose and size of the replacing model (4).  The map (5) comes later.
+pose and size of the replacing model (4); ``run_recording`` then fuses the
+frames into the world map (5, ``orbitsight.map``) and writes it.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ from orbitsight.errors import OrbitsightError
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.io.recording import Recording, frame_name
 from orbitsight.io.results import ResultsWriter, detection_result, object_record
+from orbitsight.map.builder import MapBuilder, MapConfig
 from orbitsight.refine import LiftConfig, MinCutConfig, lift_keypoints, refine_mask
 from orbitsight.stereo import StereoConfig, depth_for_frame
-from orbitsight.structures import Detection, ObjectEstimate
+from orbitsight.structures import DepthFrame, Detection, ObjectEstimate
 
 #: At most this many of each object's refined points are kept in points/ (for the
 #: baselines of `orbitsight eval`).
@@ -43,6 +45,8 @@ class PipelineConfig:
     """Stage 3: 3-D min-cut refinement of the masks."""
     fit: FitConfig = field(default_factory=FitConfig)
     """Stage 4: pose and parameters of the replacing models."""
+    map: MapConfig | None = field(default_factory=MapConfig)
+    """Stage 5: fusion, obstacles and voxel map; None for no map (no scene files)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,12 @@ class FrameResult:
     """Detection index -> (N, 3) float32 refined points, left camera frame."""
     per_detection_ms: list[dict]
     """{"detection": i, "refine": ms, "fit": ms} for every detection."""
+    depth: DepthFrame | None = None
+    """The frame's depth (stage 1), for the map."""
+    masks: list[np.ndarray] = field(default_factory=list)
+    """(H, W) bool final mask of every detection, in detection order."""
+    scores: list[float] = field(default_factory=list)
+    """Score of every detection, in detection order."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -73,7 +83,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     timing["depth"] = (t1 - t0) * 1e3
     timing["network"] = (t2 - t1) * 1e3
     T_world_cam = rec.T_world_cam(frame)
-    results, objects, skipped, points, per_det = [], [], [], {}, []
+    results, objects, skipped, points, per_det, masks = [], [], [], {}, [], []
     for i, det in enumerate(dets):
         ta = t_start = time.perf_counter()
         t_refined = t_start
@@ -98,17 +108,22 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
         per_det.append({"detection": i, "refine": round((t_refined - t_start) * 1e3, 2),
                         "fit": round((t_end - t_refined) * 1e3, 2)})
         results.append(detection_result(det, frame, final_mask))
+        masks.append(np.asarray(final_mask, bool))
         if isinstance(outcome, Skip):
             skipped.append({"detection": i, "reason": outcome.reason})
         else:
             objects.append(outcome)
-    return FrameResult(frame, results, objects, skipped, timing, points, per_det)
+    return FrameResult(frame, results, objects, skipped, timing, points, per_det, depth, masks,
+                       [float(d.score) for d in dets])
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
                   cfg: PipelineConfig = PipelineConfig(), frames: list[int] | None = None,
-                  progress: bool = True) -> Path:
-    """Process a recording; writes detections.json, frames.jsonl and points/ under out_dir."""
+                  progress: bool = True, lod: int = 2) -> Path:
+    """Process a recording; writes detections.json, frames.jsonl and points/ under out_dir,
+    and with ``cfg.map`` the fused map (scene.json, scene.glb, the planning scene) at ``lod``."""
+    if lod not in (0, 1, 2):
+        raise OrbitsightError(f"lod must be 0, 1 or 2, got {lod}")
     rec = Recording(recording)
     out = Path(out_dir)
     if out.resolve() == rec.root.resolve():
@@ -119,12 +134,21 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
     writer = ResultsWriter(out)
     points_dir = out / "points"
     points_dir.mkdir(parents=True, exist_ok=True)
+    builder = MapBuilder(rec.rig.K_left, rec.rig.dist_left, cfg.map) if cfg.map else None
     for f in tqdm(todo, unit="frame", desc="run", disable=not progress, file=sys.stderr):
         res = process_frame(rec, f, detector, cfg)
+        if builder is not None:
+            t0 = time.perf_counter()
+            builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores, res.objects)
+            res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
         writer.add_frame(f, rec.time(f), res.detections, [object_record(o) for o in res.objects],
                          res.skipped, res.timing_ms, res.per_detection_ms)
         if res.points:
             np.savez_compressed(points_dir / frame_name(f).replace(".png", ".npz"),
                                 **{f"det_{i}": p for i, p in res.points.items()})
     writer.close()
+    if builder is not None:
+        from orbitsight.map.export import write_scene
+
+        write_scene(builder.scene(), out, lod=lod)
     return out

@@ -1,0 +1,94 @@
+"""Stage 5: the map built frame by frame from the stages' outputs.
+
+Order within a frame: the frame's object estimates are fused first (so its own
+targets explain their depth), then the residual layer gives obstacle clusters,
+which join the obstacle map, then the depth goes into the voxel map.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orbitsight.map.fusion import FusionConfig, ObjectFusion
+from orbitsight.map.obstacle_map import ObstacleMap, ObstacleMapConfig
+from orbitsight.map.obstacles import ObstacleConfig, Plane, ResidualFrame, residual_obstacles
+from orbitsight.map.types import SceneMap
+from orbitsight.map.voxel import VoxelConfig, VoxelMap
+from orbitsight.structures import DepthFrame, ObjectEstimate
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Stage 5: fusion, obstacles and the voxel map."""
+
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    """Association and filtering of the targets."""
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+    """The residual layer and its clustering."""
+    obstacle_map: ObstacleMapConfig = field(default_factory=ObstacleMapConfig)
+    """Fusion of obstacles across frames."""
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    """The occupancy voxel map."""
+    find_obstacles: bool = True
+    """Look for obstacles in the residual layer."""
+    voxel_map: bool = True
+    """Keep the occupancy voxel map (free space)."""
+
+
+class MapBuilder:
+    """The world map of one recording, updated one frame at a time."""
+
+    def __init__(self, K: np.ndarray, dist: np.ndarray, cfg: MapConfig = MapConfig()):
+        self.K, self.dist, self.cfg = np.asarray(K), np.asarray(dist), cfg
+        ids = itertools.count(1)  # one id sequence: objects and obstacles never share one
+        self.fusion = ObjectFusion(cfg.fusion, ids)
+        self.obstacle_map = ObstacleMap(cfg.obstacle_map, ids)
+        self.voxels = VoxelMap(cfg.voxel) if cfg.voxel_map else None
+        self.planes: list[Plane] = []
+        self.frames = 0
+        self.last: ResidualFrame | None = None
+        """The latest frame's residual layer (for inspection)."""
+
+    def update(self, frame: int, T_world_cam: np.ndarray, depth: DepthFrame,
+               target_masks: list[np.ndarray], target_scores: list[float],
+               estimates: list[ObjectEstimate]) -> dict[str, float]:
+        """Add one frame; returns its cost in ms: 'fusion', 'obstacles', 'voxel'.
+
+        target_masks / target_scores: every detection's refined (H, W) bool mask
+        and score; estimates: the frame's fitted objects (world poses set)."""
+        timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
+        t0 = time.perf_counter()
+        seen = set(self.fusion.update(frame, estimates))
+        t1 = time.perf_counter()
+        timing["fusion"] = (t1 - t0) * 1e3
+        if self.cfg.find_obstacles:
+            known = self.fusion.current()
+            res = residual_obstacles(
+                depth, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
+                [m for m in known if m.id not in seen and
+                 m.observations >= self.cfg.fusion.min_observations],
+                self.planes, self.cfg.obstacles)
+            self.planes = res.planes
+            self.obstacle_map.update(frame, res.obstacles)
+            self.last = res
+        t2 = time.perf_counter()
+        timing["obstacles"] = (t2 - t1) * 1e3
+        if self.voxels is not None:
+            no_hit = np.zeros(depth.depth.shape, bool)
+            for m in target_masks:
+                no_hit |= m
+            self.voxels.integrate(depth.points_cam, T_world_cam, no_hit)
+        timing["voxel"] = (time.perf_counter() - t2) * 1e3
+        self.frames += 1
+        return timing
+
+    def scene(self) -> SceneMap:
+        """The output map: objects seen often enough, obstacles, the voxel map."""
+        objects = self.fusion.objects()
+        return SceneMap(frames_processed=self.frames, objects=objects,
+                        obstacles=self.obstacle_map.obstacles(objects),
+                        free_space=self.voxels)

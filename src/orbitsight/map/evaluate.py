@@ -1,0 +1,311 @@
+"""The fused map scored against a generated recording's ground truth (issue 5's targets).
+
+Reads only files: the recording's ``gt/`` (scene.json, frames/, obstacles/*.ply)
+and the run's ``scene.json``, ``frames.jsonl`` and ``detections.json``.
+
+- Fused against single-frame: median translation (world frame, m), rotation
+  (symmetry-aware, degrees) and parameter (%) errors of the map objects against
+  the medians over every single-frame estimate of the same recording.  A moving
+  target's truth is its pose at the map object's last frame.
+- Targets: a true target is *mappable* when at least ``min_observations`` frames
+  gave it an estimate; it should map to exactly one map object (same class,
+  centre within max(0.1 m, half the model's diagonal)).
+- Obstacles: a true obstacle is in the workspace when it is visible (at least
+  ``min_area_px`` pixels) in ``min_observations`` processed frames at a camera
+  distance within the workspace range; it is found when a map obstacle's oriented
+  box has IoU >= 0.3 with its box, or >= 70 % of its surface is within 2 cm of
+  obstacle points.  A map obstacle whose points mostly lie within 2 cm of a true
+  target's surface is a target reported as an obstacle.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from orbitsight.catalog import get_template
+from orbitsight.errors import OrbitsightError
+from orbitsight.eval.matching import match_frame
+from orbitsight.eval.pose_error import param_error_pct, rotation_error_deg
+from orbitsight.eval.shape import model_surface, sample_surface
+from orbitsight.io.coco import decode_mask
+from orbitsight.io.recording import frame_name
+from orbitsight.io.results import read_frames_jsonl
+from orbitsight.map.fusion import object_diagonal
+from orbitsight.map.obstacle_map import oriented_box
+
+
+@dataclass(frozen=True)
+class MapEvalConfig:
+    """Thresholds of the map evaluation (the issue's)."""
+
+    min_observations: int = 2
+    """Frames needed before a target or obstacle is expected in the map."""
+    min_area_px: int = 100
+    """Visible pixels for an obstacle to count as seen in a frame."""
+    z_range_m: tuple[float, float] = (0.3, 3.5)
+    """Workspace: camera distance of an obstacle's centre."""
+    box_iou: float = 0.3
+    """Oriented-box IoU that finds an obstacle ..."""
+    surface_fraction: float = 0.7
+    """... or this share of its surface ..."""
+    surface_m: float = 0.02
+    """... within this distance of map obstacle points."""
+    target_fraction: float = 0.5
+    """A map obstacle with this share of points near a true target is that target."""
+    samples: int = 2000
+    """Surface samples per true model."""
+
+
+def _load_json(path: Path):
+    if not path.is_file():
+        raise OrbitsightError(f"{path}: no such file")
+    try:
+        return read_frames_jsonl(path) if path.suffix == ".jsonl" else json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise OrbitsightError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+
+
+def box_iou(T_a: np.ndarray, size_a: np.ndarray, T_b: np.ndarray, size_b: np.ndarray,
+            n: int = 20000, seed: int = 0) -> float:
+    """IoU of two oriented boxes ((4, 4) pose of the centre, (3,) sides), Monte Carlo."""
+    rng = np.random.default_rng(seed)
+    va, vb = float(np.prod(size_a)), float(np.prod(size_b))
+    if va <= 0 or vb <= 0:
+        return 0.0
+    u = (rng.random((n, 3)) - 0.5) * size_a
+    p = u @ T_a[:3, :3].T + T_a[:3, 3]
+    q = (p - T_b[:3, 3]) @ T_b[:3, :3]
+    inter = va * float(np.all(np.abs(q) <= np.asarray(size_b) / 2, axis=1).mean())
+    return inter / (va + vb - inter)
+
+
+def _gt_frames(rec: Path, frames: list[int]) -> dict[int, dict]:
+    return {f: _load_json(rec / "gt" / "frames" / frame_name(f).replace(".png", ".json"))
+            for f in frames}
+
+
+def single_frame_errors(rec: Path, res: Path, gt_frames: dict[int, dict]) -> list[dict]:
+    """Every single-frame estimate matched to its true target: errors, world frame."""
+    frames = _load_json(res / "frames.jsonl")
+    by_frame = defaultdict(list)
+    for d in _load_json(res / "detections.json"):
+        by_frame[d["image_id"]].append(d)
+    rows = []
+    for fr in frames:
+        f = fr["frame"]
+        targets = [t for t in gt_frames[f]["targets"] if t["area"] > 0]
+        dets = [{**d, "mask": decode_mask(d["segmentation"]),
+                 "extra": {"gt_instance_id": d.get("gt_instance_id")}} for d in by_frame[f]]
+        m = match_frame(dets, targets)
+        det_to_gt = {p: targets[g] for p, g in m.pairs}
+        for obj in fr["objects"]:
+            g = det_to_gt.get(obj["detection"])
+            if g is None or g["class"] != obj["class"]:
+                continue
+            rows.append({"frame": f, "target": g["id"], **_errors(obj["class"], obj["params"],
+                         np.asarray(obj["T_world_obj"]), g["params"],
+                         np.asarray(g["T_world_obj"]))})
+    return rows
+
+
+def _errors(cls: str, params: dict, T: np.ndarray, params_gt: dict, T_gt: np.ndarray) -> dict:
+    return {"trans_m": float(np.linalg.norm(T[:3, 3] - T_gt[:3, 3])),
+            "rot_deg": rotation_error_deg(T[:3, :3], T_gt[:3, :3], get_template(cls).symmetries),
+            "param_pct": float(np.mean(list(param_error_pct(params, params_gt, cls).values())))}
+
+
+def _truth_at(gt_frames: dict[int, dict], frame: int, key: str, oid: int) -> dict | None:
+    fr = gt_frames.get(frame) or gt_frames[max(gt_frames)]
+    return next((t for t in fr[key] if t["id"] == oid), None)
+
+
+def _match_targets(objects: list[dict], mappable: list[int], gt_frames, cls_of) -> dict:
+    """Map objects against true targets: counts within the gate and a 1:1 assignment."""
+    C = np.full((len(mappable), len(objects)), np.inf)
+    for i, tid in enumerate(mappable):
+        for j, o in enumerate(objects):
+            if o["class"] != cls_of[tid]:
+                continue
+            g = _truth_at(gt_frames, o["last_frame"], "targets", tid)
+            gate = max(0.1, 0.5 * object_diagonal(o["class"], g["params"]))
+            d = np.linalg.norm(np.asarray(o["T_world_obj"])[:3, 3]
+                               - np.asarray(g["T_world_obj"])[:3, 3])
+            if d <= gate:
+                C[i, j] = d
+    counts = np.isfinite(C).sum(axis=1)
+    pairs = []
+    if C.size:
+        rows, cols = linear_sum_assignment(np.where(np.isfinite(C), C, 1e6))
+        pairs = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if np.isfinite(C[r, c])]
+    return {"counts": counts, "pairs": pairs, "C": C}
+
+
+def _obstacle_scores(scene: dict, rec: Path, gt_frames: dict[int, dict], gt_scene: dict,
+                     cfg: MapEvalConfig) -> dict:
+    import trimesh
+
+    processed = sorted(gt_frames)
+    last = processed[-1]
+    obs = scene["obstacles"]
+    all_pts = np.vstack([np.asarray(o["points"]) for o in obs]) if obs else np.zeros((0, 3))
+    tree = cKDTree(all_pts) if len(all_pts) else None
+    rows = []
+    for o in gt_scene.get("obstacles", []):
+        seen = 0
+        for f in processed:
+            g = _truth_at(gt_frames, f, "obstacles", o["id"])
+            if g is None or g["area"] < cfg.min_area_px:
+                continue
+            T_cw = np.linalg.inv(np.asarray(gt_frames[f]["T_world_cam"]))
+            z = (T_cw @ np.asarray(g["T_world_obj"]))[2, 3]
+            seen += cfg.z_range_m[0] <= z <= cfg.z_range_m[1]
+        if seen < cfg.min_observations:
+            continue
+        mesh = trimesh.load(rec / "gt" / o["mesh"], force="mesh", process=False)
+        T = np.asarray(_truth_at(gt_frames, last, "obstacles", o["id"])["T_world_obj"])
+        surf = sample_surface(mesh, cfg.samples, 0) @ T[:3, :3].T + T[:3, 3]
+        Tb, sb = oriented_box(np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3])
+        ious = [box_iou(Tb, sb, np.asarray(m["obb"]["T_world_box"]), np.asarray(m["obb"]["size"]))
+                for m in obs]
+        cover = 0.0
+        if tree is not None:
+            d, _ = tree.query(surf, k=1)
+            cover = float((d <= cfg.surface_m).mean())
+        best = max(ious, default=0.0)
+        rows.append({"id": o["id"], "kind": o["kind"], "frames_seen": int(seen),
+                     "best_iou": best, "coverage": cover,
+                     "found": best >= cfg.box_iou or cover >= cfg.surface_fraction})
+    # targets reported as obstacles
+    surfaces = []
+    for t in gt_scene["targets"]:
+        g = _truth_at(gt_frames, last, "targets", t["id"])
+        if g is not None:
+            surfaces.append(model_surface(g["class"], g["params"], np.asarray(g["T_world_obj"]),
+                                          2, cfg.samples, 0))
+    as_target = []
+    if surfaces:
+        ttree = cKDTree(np.vstack(surfaces))
+        for m in obs:
+            d, _ = ttree.query(np.asarray(m["points"]), k=1)
+            if (d <= cfg.surface_m).mean() >= cfg.target_fraction:
+                as_target.append(int(m["id"]))
+    return {"rows": rows, "targets_as_obstacles": as_target, "n_map": len(obs)}
+
+
+def _median(rows: list[dict], key: str) -> float:
+    v = [r[key] for r in rows if np.isfinite(r[key])]
+    return float(np.median(v)) if v else float("nan")
+
+
+def evaluate_map(recording: str | Path, results: str | Path,
+                 cfg: MapEvalConfig = MapEvalConfig()) -> dict:
+    """Score ``results/scene.json`` against ``recording/gt``; JSON-ready numbers."""
+    rec, res = Path(recording), Path(results)
+    scene = _load_json(res / "scene.json")
+    gt_scene = _load_json(rec / "gt" / "scene.json")
+    for key in ("objects", "obstacles"):
+        if not isinstance(scene.get(key), list):
+            raise OrbitsightError(f"{res / 'scene.json'}: '{key}' must be a list")
+    processed = [fr["frame"] for fr in _load_json(res / "frames.jsonl")]
+    if not processed:
+        raise OrbitsightError(f"{res / 'frames.jsonl'}: no frames")
+    gt_frames = _gt_frames(rec, processed)
+    single = single_frame_errors(rec, res, gt_frames)
+    per_target = defaultdict(list)
+    for r in single:
+        per_target[r["target"]].append(r)
+    cls_of = {t["id"]: t["class"] for t in gt_scene["targets"]}
+    mappable = sorted(t for t, rs in per_target.items()
+                      if len({r["frame"] for r in rs}) >= cfg.min_observations)
+    objects = scene["objects"]
+    m = _match_targets(objects, mappable, gt_frames, cls_of)
+    fused = []
+    for i, j in m["pairs"]:
+        o, tid = objects[j], mappable[i]
+        g = _truth_at(gt_frames, o["last_frame"], "targets", tid)
+        fused.append({"target": tid, "class": o["class"], "map_id": o["id"],
+                      "observations": o["observations"], "moving": bool(o.get("moving", False)),
+                      **_errors(o["class"], o["params"], np.asarray(o["T_world_obj"]),
+                                g["params"], np.asarray(g["T_world_obj"])),
+                      "single_trans_m": _median(per_target[tid], "trans_m"),
+                      "single_param_pct": _median(per_target[tid], "param_pct"),
+                      "single_rot_deg": _median(per_target[tid], "rot_deg")})
+    matched_objects = {j for _, j in m["pairs"]}
+    obst = _obstacle_scores(scene, rec, gt_frames, gt_scene, cfg)
+    n_one = int((m["counts"] == 1).sum())
+    return {
+        "frames": len(processed),
+        "single": {k: _median(single, k) for k in ("trans_m", "rot_deg", "param_pct")},
+        "single_n": len(single),
+        "fused": {k: _median(fused, k) for k in ("trans_m", "rot_deg", "param_pct")},
+        "targets": fused,
+        "mappable_targets": len(mappable),
+        "one_to_one": n_one,
+        "one_to_one_fraction": n_one / len(mappable) if mappable else float("nan"),
+        "duplicates": int((m["counts"] > 1).sum()),
+        "missed_targets": int((m["counts"] == 0).sum()),
+        "false_objects": len(objects) - len(matched_objects),
+        "map_objects": len(objects),
+        "obstacles": obst["rows"],
+        "obstacles_found_fraction": (float(np.mean([r["found"] for r in obst["rows"]]))
+                                     if obst["rows"] else float("nan")),
+        "map_obstacles": obst["n_map"],
+        "targets_as_obstacles": obst["targets_as_obstacles"],
+    }
+
+
+def _f(v: float, digits: int = 2, scale: float = 1.0) -> str:
+    return "–" if not np.isfinite(v) else f"{v * scale:.{digits}f}"
+
+
+def format_map_report(r: dict) -> str:
+    """The markdown tables of the map evaluation."""
+    s, fu = r["single"], r["fused"]
+
+    def gain(a, b):
+        ok = np.isfinite(a) and np.isfinite(b) and a > 0
+        return f"{100 * (1 - b / a):.0f} %" if ok else "–"
+
+    lines = [f"map: {r['frames']} frames, {r['map_objects']} map objects, "
+             f"{r['map_obstacles']} map obstacles", "",
+             "| error (median) | single-frame | fused map | reduction | target |",
+             "| --- | ---: | ---: | ---: | ---: |",
+             f"| translation (mm) | {_f(s['trans_m'], 1, 1e3)} | {_f(fu['trans_m'], 1, 1e3)} | "
+             f"{gain(s['trans_m'], fu['trans_m'])} | ≥ 30 % |",
+             f"| parameters (%) | {_f(s['param_pct'])} | {_f(fu['param_pct'])} | "
+             f"{gain(s['param_pct'], fu['param_pct'])} | ≥ 30 % |",
+             f"| rotation (°) | {_f(s['rot_deg'])} | {_f(fu['rot_deg'])} | "
+             f"{gain(s['rot_deg'], fu['rot_deg'])} | |", "",
+             f"(single-frame: {r['single_n']} estimates; fused: {len(r['targets'])} map objects "
+             "matched to true targets)", "",
+             "| target | class | obs. | moving | trans single → fused (mm) | "
+             "params single → fused (%) |", "| --- | --- | ---: | --- | ---: | ---: |"]
+    for t in r["targets"]:
+        lines.append(f"| {t['target']} | {t['class']} | {t['observations']} | "
+                     f"{'yes' if t['moving'] else 'no'} | {_f(t['single_trans_m'], 1, 1e3)} → "
+                     f"{_f(t['trans_m'], 1, 1e3)} | {_f(t['single_param_pct'])} → "
+                     f"{_f(t['param_pct'])} |")
+    frac = r["one_to_one_fraction"]
+    ofrac = r["obstacles_found_fraction"]
+    lines += ["", "| check | measured | target |", "| --- | ---: | ---: |",
+              f"| true targets mapped to exactly one map object | {r['one_to_one']}/"
+              f"{r['mappable_targets']} ({_f(frac, 0, 100)} %) | ≥ 95 % |",
+              f"| duplicates / missed targets / map objects without a target | "
+              f"{r['duplicates']} / {r['missed_targets']} / {r['false_objects']} | |",
+              f"| workspace obstacles found | {sum(o['found'] for o in r['obstacles'])}/"
+              f"{len(r['obstacles'])} ({_f(ofrac, 0, 100)} %) | ≥ 90 % |",
+              f"| targets reported as obstacles | {len(r['targets_as_obstacles'])} | 0 |"]
+    if r["obstacles"]:
+        lines += ["", "| obstacle | kind | frames seen | best box IoU | surface within 2 cm | "
+                  "found |", "| --- | --- | ---: | ---: | ---: | --- |"]
+        for o in r["obstacles"]:
+            lines.append(f"| {o['id']} | {o['kind']} | {o['frames_seen']} | {o['best_iou']:.2f} "
+                         f"| {100 * o['coverage']:.0f} % | {'yes' if o['found'] else 'no'} |")
+    return "\n".join(lines)

@@ -1,0 +1,369 @@
+"""Stage 5a: per-frame object estimates fused into map objects in the world frame.
+
+Each frame's ObjectEstimates (already in the world frame: the pipeline places
+them with the telemetry's T_world_cam) are associated with the map's tracks by
+class and world position (a gate scaled by the object's size) with the Hungarian
+method; unassigned estimates start new tracks.  A track's pose is a robust
+weighted mean on SE(3): translations and parameters by a MAD-trimmed weighted
+mean, rotations by ``scipy.spatial.transform.Rotation.mean`` after each
+observation is turned to the symmetry-equivalent nearest the current estimate
+(the catalog's pose symmetries, discrete or continuous).  Observations are
+weighted by score / range^2, because stereo depth error grows with the square of
+the range.  A track whose positions follow a line in time by more than the noise
+is *moving*: it is then predicted with a constant velocity for association and
+reported from its recent observations, never duplicated.  Tracks seen fewer than
+``min_observations`` times do not enter the output map.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
+
+from orbitsight.catalog import get_template
+from orbitsight.eval.pose_error import symmetry_group
+from orbitsight.map.types import MapObject
+from orbitsight.structures import ObjectEstimate
+
+#: Cost given to pairs outside the gate (never chosen by the assignment).
+_BIG = 1e6
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Association and filtering of map objects."""
+
+    min_observations: int = 2
+    """Tracks seen in fewer frames do not enter the output map."""
+    gate_size_factor: float = 0.5
+    """Association gate radius as a multiple of the object's bounding-box diagonal."""
+    gate_min_m: float = 0.10
+    """Smallest association gate radius, metres."""
+    param_cost_weight: float = 0.5
+    """Weight of the mean relative parameter difference in the association cost
+    (the position term is distance / gate, in [0, 1])."""
+    trim_mads: float = 3.0
+    """Observations farther than this many scaled MADs from the median are left out
+    of a mean (translations per axis, parameters, rotation angles)."""
+    trim_floor_m: float = 0.01
+    """Smallest trimming radius for translations and parameters, metres."""
+    trim_floor_deg: float = 5.0
+    """Smallest trimming radius for rotations, degrees."""
+    range_power: float = 2.0
+    """Observation weight = score / range^range_power (range in metres, at least 0.3)."""
+    motion_min_m: float = 0.02
+    """A track is moving only if its fitted displacement over its span exceeds this ..."""
+    motion_min_deg: float = 8.0
+    """... or its fitted turn over its span exceeds this (degrees) ..."""
+    motion_sigmas: float = 4.0
+    """... and that many times the scatter about the fitted line."""
+    motion_min_obs: int = 5
+    """Observations needed before a track may be declared moving."""
+    window: int = 8
+    """Recent observations a moving track's pose is taken from (carried to its last
+    frame by the fitted motion)."""
+    merge_duplicates: bool = True
+    """At output, merge same-class tracks closer than ``merge_gate_scale`` gates that
+    were never seen in the same frame (a track split by a bad early estimate)."""
+    merge_gate_scale: float = 1.5
+    """Merge radius as a multiple of the association gate."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    """A track's constant-velocity motion, world frame."""
+
+    velocity: np.ndarray
+    """(3,) float64 metres per frame."""
+    omega: np.ndarray
+    """(3,) float64 rotation vector per frame (world axes, about the object origin)."""
+
+
+@dataclass
+class Observation:
+    """One frame's estimate of a track, world frame."""
+
+    frame: int
+    T_world_obj: np.ndarray
+    """(4, 4) float64."""
+    params: dict[str, float]
+    score: float
+    weight: float
+    """Fusion weight (score / range^p)."""
+
+
+@lru_cache(maxsize=64)
+def _diagonal(class_name: str, params_key: tuple) -> float:
+    b = get_template(class_name).instantiate(dict(params_key), lod=0).bounds
+    return float(np.linalg.norm(b[1] - b[0]))
+
+
+def object_diagonal(class_name: str, params: dict[str, float]) -> float:
+    """Bounding-box diagonal (m) of the class's lod-0 model at ``params``."""
+    key = tuple(sorted((k, round(float(v), 3)) for k, v in params.items()))
+    return _diagonal(class_name, key)
+
+
+def align_to_symmetry(R_obs: np.ndarray, R_ref: np.ndarray, symmetries=()) -> np.ndarray:
+    """The symmetry-equivalent of (3, 3) ``R_obs`` nearest ``R_ref`` (geodesic angle).
+
+    Discrete pose symmetries S give R_obs @ S; a continuous one about the object
+    axis a gives R_obs @ Rot(a, theta) with theta in closed form: it maximises
+    trace(R_ref^T R_obs Rot(a, theta)) = c + A sin(theta) - B cos(theta)... (below).
+    """
+    syms = [s for s in (symmetries or ()) if "pose" in s.applies_to]
+    group = symmetry_group(syms)
+    cont = [s for s in syms if s.kind == "continuous"]
+    best, best_tr = R_obs, -np.inf
+    for S in group:
+        R = R_obs @ S
+        if cont:
+            k = cont[0].axis_vector
+            Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            M = R_ref.T @ R
+            # trace(M Rot) = tr(M) + sin(t) tr(M K) + (1 - cos(t)) tr(M K^2)
+            a, b = np.trace(M @ Kx), np.trace(M @ Kx @ Kx)
+            t = np.arctan2(a, -b)
+            R = R @ (np.eye(3) + np.sin(t) * Kx + (1 - np.cos(t)) * Kx @ Kx)
+        tr = float(np.trace(R_ref.T @ R))
+        if tr > best_tr:
+            best, best_tr = R, tr
+    return best
+
+
+def robust_mean(values: np.ndarray, weights: np.ndarray, trim: float,
+                floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted mean of (N, D) ``values`` without outliers, per column.
+
+    Returns (mean (D,), std (D,), inlier (N,) bool): rows farther than
+    max(trim * 1.4826 * MAD, floor) from the median in any column are left out.
+    """
+    v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    w = np.asarray(weights, dtype=np.float64)
+    med = np.median(v, axis=0)
+    mad = 1.4826 * np.median(np.abs(v - med), axis=0)
+    ok = np.all(np.abs(v - med) <= np.maximum(trim * mad, floor), axis=1)
+    if not ok.any():
+        ok[:] = True
+    wi = w[ok] / w[ok].sum()
+    mean = wi @ v[ok]
+    std = np.sqrt(wi @ (v[ok] - mean) ** 2) if ok.sum() > 1 else np.full(v.shape[1], np.nan)
+    return mean, std, ok
+
+
+def mean_rotation(Rs: np.ndarray, weights: np.ndarray, symmetries, cfg: FusionConfig,
+                  iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted, symmetry-aware, trimmed mean of (N, 3, 3) rotations.
+
+    Returns (R (3, 3), std (3,) rad: rotation-vector spread about the mean)."""
+    w = np.asarray(weights, dtype=np.float64)
+    ref = Rs[int(np.argmax(w))]
+    ok = np.ones(len(Rs), bool)
+    aligned = Rs
+    for _ in range(iterations):
+        aligned = np.stack([align_to_symmetry(R, ref, symmetries) for R in Rs])
+        ang = np.linalg.norm(Rotation.from_matrix(aligned @ ref.T).as_rotvec(), axis=1)
+        mad = 1.4826 * np.median(ang)
+        ok = ang <= max(cfg.trim_mads * mad, np.radians(cfg.trim_floor_deg))
+        if not ok.any():
+            ok[:] = True
+        ref = Rotation.from_matrix(aligned[ok]).mean(weights=w[ok]).as_matrix()
+    dev = Rotation.from_matrix(aligned[ok] @ ref.T).as_rotvec()
+    std = dev.std(axis=0) if ok.sum() > 1 else np.full(3, np.nan)
+    return ref, std
+
+
+@dataclass
+class Track:
+    """A map object's observations and its current estimate (the only mutable state)."""
+
+    id: int
+    class_name: str
+    category_id: int
+    observations: list[Observation] = field(default_factory=list)
+    _cache: tuple | None = field(default=None, repr=False)
+    _motion: tuple | None = field(default=None, repr=False)
+
+    @property
+    def frames(self) -> set[int]:
+        return {o.frame for o in self.observations}
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) frames and (N, 3) world positions of the observations."""
+        return (np.array([o.frame for o in self.observations], dtype=np.float64),
+                np.stack([o.T_world_obj[:3, 3] for o in self.observations]))
+
+    def motion(self, cfg: FusionConfig) -> Motion | None:
+        """The track's constant-velocity motion if it moves beyond its noise, else None.
+
+        Positions and rotations (as world-frame rotation vectors about the best-weighted
+        observation, symmetry-aligned) are fitted by lines in time; the track moves when
+        the fitted displacement or turn over its span exceeds both a floor and
+        ``motion_sigmas`` times the scatter about the line."""
+        if self._motion is not None and self._motion[0] == len(self.observations):
+            return self._motion[1]
+        mot = self._fit_motion(cfg)
+        self._motion = (len(self.observations), mot)
+        return mot
+
+    def _fit_motion(self, cfg: FusionConfig) -> Motion | None:
+        if len(self.observations) < cfg.motion_min_obs:
+            return None
+        t, p = self.positions()
+        span = t.max() - t.min()
+        if span < 2:
+            return None
+        syms = get_template(self.class_name).symmetries
+        ref = self.observations[int(np.argmax([o.weight for o in self.observations]))]
+        R_ref = ref.T_world_obj[:3, :3]
+        rv = np.stack([Rotation.from_matrix(
+            align_to_symmetry(o.T_world_obj[:3, :3], R_ref, syms) @ R_ref.T).as_rotvec()
+            for o in self.observations])
+        A = np.stack([np.ones_like(t), t], axis=1)
+        moving = False
+        coefs = []
+        for y, floor in ((p, cfg.motion_min_m), (rv, np.radians(cfg.motion_min_deg))):
+            # gross outliers (a flipped single-frame pose) are left out of the line fit
+            r = np.linalg.norm(y - np.median(y, axis=0), axis=1)
+            ok = r <= max(4 * np.median(r), floor)
+            coef, *_ = np.linalg.lstsq(A[ok], y[ok], rcond=None)
+            noise = 1.4826 * np.median(np.linalg.norm(y[ok] - A[ok] @ coef, axis=1))
+            moving |= float(np.linalg.norm(coef[1]) * span) > max(floor, cfg.motion_sigmas * noise)
+            coefs.append(coef[1])
+        return Motion(coefs[0], coefs[1]) if moving else None
+
+    def _carried(self, obs: list[Observation], frame: int, mot: Motion | None, syms):
+        """Observations' (N, 3) positions and (N, 3, 3) rotations carried to ``frame``."""
+        tr = np.stack([o.T_world_obj[:3, 3] for o in obs])
+        Rs = np.stack([o.T_world_obj[:3, :3] for o in obs])
+        if mot is None:
+            return tr, Rs
+        dt = frame - np.array([o.frame for o in obs], dtype=np.float64)
+        spin = Rotation.from_rotvec(np.outer(dt, mot.omega)).as_matrix()
+        return tr + np.outer(dt, mot.velocity), spin @ Rs
+
+    def predict(self, frame: int, cfg: FusionConfig) -> np.ndarray:
+        """(3,) expected world position at ``frame``."""
+        mot = self.motion(cfg)
+        if mot is not None:
+            tr, _ = self._carried(self.observations[-cfg.window:], frame, mot, ())
+            return tr.mean(axis=0)
+        return self.estimate(cfg).T_world_obj[:3, 3]
+
+    def estimate(self, cfg: FusionConfig) -> MapObject:
+        """The fused map object from the observations so far (cached until the next one)."""
+        key = (len(self.observations), self.observations[-1].frame, id(cfg))
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, self._estimate(cfg))
+        return self._cache[1]
+
+    def _estimate(self, cfg: FusionConfig) -> MapObject:
+        mot = self.motion(cfg)
+        # a moving track's pose comes from its recent observations carried to its
+        # last frame; its parameters (the object's size does not change) from all
+        obs = self.observations[-cfg.window:] if mot is not None else self.observations
+        w = np.array([o.weight for o in obs])
+        last = self.observations[-1].frame
+        syms = get_template(self.class_name).symmetries
+        tr, Rs = self._carried(obs, last, mot, syms)
+        t_mean, t_std, _ = robust_mean(tr, w, cfg.trim_mads, cfg.trim_floor_m)
+        R, r_std = mean_rotation(Rs, w, syms, cfg)
+        names = list(obs[0].params)
+        pv = np.array([[o.params[n] for n in names] for o in self.observations])
+        p_mean, p_std, _ = robust_mean(pv, np.array([o.weight for o in self.observations]),
+                                       cfg.trim_mads, cfg.trim_floor_m)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t_mean
+        return MapObject(
+            id=self.id, class_name=self.class_name, category_id=self.category_id,
+            score=float(np.mean([o.score for o in self.observations])),
+            observations=len(self.frames),
+            params=dict(zip(names, map(float, p_mean), strict=True)),
+            T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
+            param_std=dict(zip(names, map(float, p_std), strict=True)),
+            first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None)
+
+
+class ObjectFusion:
+    """Associates each frame's estimates with tracks and keeps the tracks."""
+
+    def __init__(self, cfg: FusionConfig = FusionConfig(), ids: itertools.count | None = None):
+        self.cfg = cfg
+        self.tracks: list[Track] = []
+        self._ids = ids if ids is not None else itertools.count(1)
+
+    def _gate(self, track: Track) -> float:
+        est = track.observations[-1]
+        return max(self.cfg.gate_min_m,
+                   self.cfg.gate_size_factor * object_diagonal(track.class_name, est.params))
+
+    def cost_matrix(self, frame: int, estimates: list[ObjectEstimate]) -> np.ndarray:
+        """(E, T) association costs; _BIG outside the gate or across classes."""
+        C = np.full((len(estimates), len(self.tracks)), _BIG)
+        for j, tr in enumerate(self.tracks):
+            if frame in tr.frames:
+                continue
+            pos, gate = tr.predict(frame, self.cfg), self._gate(tr)
+            ref = tr.observations[-1].params
+            for i, e in enumerate(estimates):
+                if e.class_name != tr.class_name:
+                    continue
+                d = float(np.linalg.norm(e.T_world_obj[:3, 3] - pos))
+                if d > gate:
+                    continue
+                rel = np.mean([abs(e.params[k] - v) / max(abs(v), 1e-3) for k, v in ref.items()])
+                C[i, j] = d / gate + self.cfg.param_cost_weight * rel
+        return C
+
+    def update(self, frame: int, estimates: list[ObjectEstimate]) -> list[int]:
+        """Fuse one frame's estimates; returns the track id each estimate went to."""
+        C = self.cost_matrix(frame, estimates)
+        assigned: dict[int, int] = {}
+        if C.size:
+            rows, cols = linear_sum_assignment(C)
+            assigned = {int(r): int(c) for r, c in zip(rows, cols, strict=True) if C[r, c] < _BIG}
+        out = []
+        for i, e in enumerate(estimates):
+            if i in assigned:
+                tr = self.tracks[assigned[i]]
+            else:
+                tr = Track(next(self._ids), e.class_name, e.category_id)
+                self.tracks.append(tr)
+            rng = max(float(np.linalg.norm(e.T_cam_obj[:3, 3])), 0.3)
+            tr.observations.append(Observation(
+                frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
+                float(e.score) / rng ** self.cfg.range_power))
+            out.append(tr.id)
+        return out
+
+    def _merged(self) -> list[Track]:
+        tracks = sorted(self.tracks, key=lambda t: -len(t.observations))
+        if not self.cfg.merge_duplicates:
+            return tracks
+        kept: list[Track] = []
+        for tr in tracks:
+            pos = tr.estimate(self.cfg).T_world_obj[:3, 3]
+            for k in kept:
+                if (k.class_name == tr.class_name and not (k.frames & tr.frames)
+                        and np.linalg.norm(k.estimate(self.cfg).T_world_obj[:3, 3] - pos)
+                        < self.cfg.merge_gate_scale * self._gate(k)):
+                    k.observations = sorted(k.observations + tr.observations,
+                                            key=lambda o: o.frame)
+                    break
+            else:
+                kept.append(Track(tr.id, tr.class_name, tr.category_id, list(tr.observations)))
+        return kept
+
+    def objects(self, min_observations: int | None = None) -> list[MapObject]:
+        """The map objects seen at least ``min_observations`` times (default: the config's)."""
+        n = self.cfg.min_observations if min_observations is None else min_observations
+        return [t.estimate(self.cfg) for t in self._merged() if len(t.frames) >= n]
+
+    def current(self) -> list[MapObject]:
+        """Every track's estimate, seen once included (for explaining depth in this frame)."""
+        return [t.estimate(self.cfg) for t in self.tracks]

@@ -1,0 +1,167 @@
+"""Obstacles kept in the map: per-frame clusters fused across frames.
+
+An observation joins every map obstacle it overlaps (a share of its points within
+``merge_m`` of the obstacle's points); joined obstacles merge.  Points are
+voxel-downsampled after each merge.  At output, points within a margin of a map
+target's surface are dropped (a target is never reported as an obstacle), then
+each obstacle gets its oriented box (PCA) and convex hull (Qhull), world frame.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from orbitsight.map.obstacles import ObstacleObservation, explained_by_models
+from orbitsight.map.types import MapObject, MapObstacle
+
+
+@dataclass(frozen=True)
+class ObstacleMapConfig:
+    """Fusion of obstacle observations across frames."""
+
+    merge_m: float = 0.04
+    """Points closer than this to a map obstacle's points are on it."""
+    merge_fraction: float = 0.2
+    """An observation joins an obstacle when this share of its points is on it."""
+    voxel_m: float = 0.01
+    """Voxel size of the kept points."""
+    max_points: int = 4000
+    """The voxel grows until an obstacle keeps at most this many points."""
+    min_observations: int = 2
+    """Obstacles seen in fewer frames do not enter the output map."""
+    min_points: int = 20
+    """Obstacles with fewer points (after removing target surfaces) are dropped."""
+    target_margin_m: float = 0.02
+    """Obstacle points this close to a map target's surface belong to the target."""
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.ndarray:
+    """(M, 3) centroids of the occupied voxels of (N, 3) points; the voxel doubles until
+    at most ``max_points`` remain."""
+    p = np.asarray(points, np.float64)
+    while True:
+        keys = np.floor(p / voxel_m).astype(np.int64)
+        _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        inv = inv.ravel()
+        sums = np.zeros((len(counts), 3))
+        np.add.at(sums, inv, p)
+        out = sums / counts[:, None]
+        if len(out) <= max_points:
+            return out
+        voxel_m *= 2
+
+
+def oriented_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """PCA oriented bounding box of (N, 3) points: (T_world_box (4, 4), size (3,)).
+
+    The axes are the principal directions (right-handed); the centre is the middle
+    of the points' extent along them."""
+    p = np.asarray(points, np.float64)
+    if len(p) == 0:
+        raise ValueError("oriented_box needs at least one point")
+    c = p.mean(axis=0)
+    if len(p) >= 3:
+        _, _, Vt = np.linalg.svd(p - c, full_matrices=False)
+        R = Vt.T if Vt.shape == (3, 3) else np.eye(3)
+    else:
+        R = np.eye(3)
+    if np.linalg.det(R) < 0:
+        R[:, 2] *= -1
+    q = (p - c) @ R
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = c + R @ ((lo + hi) / 2)
+    return T, hi - lo
+
+
+def convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Convex hull of (N, 3) points: (vertices (V, 3), faces (F, 3) int64, outward).
+
+    Flat or collinear sets get Qhull's joggle ('QJ'); fewer than 4 points give no faces."""
+    p = np.asarray(points, np.float64)
+    if len(p) < 4:
+        return p.copy(), np.zeros((0, 3), np.int64)
+    try:
+        hull = ConvexHull(p)
+    except QhullError:
+        hull = ConvexHull(p, qhull_options="QJ")
+    used = np.unique(hull.simplices)
+    remap = np.full(len(p), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    verts, faces = p[used], remap[hull.simplices].astype(np.int64)
+    centre = verts.mean(axis=0)
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    flip = np.einsum("ij,ij->i", np.cross(b - a, c - a), (a + b + c) / 3 - centre) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    return verts, faces
+
+
+@dataclass
+class _Entry:
+    id: int
+    points: np.ndarray
+    frames: set[int] = field(default_factory=set)
+    signs: set[str] = field(default_factory=set)
+
+
+class ObstacleMap:
+    """The obstacles seen so far, in the world frame."""
+
+    def __init__(self, cfg: ObstacleMapConfig = ObstacleMapConfig(),
+                 ids: itertools.count | None = None):
+        self.cfg = cfg
+        self.entries: list[_Entry] = []
+        self._ids = ids if ids is not None else itertools.count(1)
+
+    def update(self, frame: int, observations: list[ObstacleObservation]) -> list[int]:
+        """Fuse one frame's obstacle observations; returns the map id each went to."""
+        out = []
+        for ob in observations:
+            if len(ob.points_world) == 0:
+                out.append(-1)
+                continue
+            hits = []
+            for e in self.entries:
+                d, _ = cKDTree(e.points).query(ob.points_world, k=1,
+                                               distance_upper_bound=self.cfg.merge_m)
+                if np.isfinite(d).mean() >= self.cfg.merge_fraction:
+                    hits.append(e)
+            if hits:
+                keep = hits[0]
+                for e in hits[1:]:
+                    keep.points = np.vstack([keep.points, e.points])
+                    keep.frames |= e.frames
+                    keep.signs |= e.signs
+                    self.entries.remove(e)
+            else:
+                keep = _Entry(next(self._ids), np.zeros((0, 3)))
+                self.entries.append(keep)
+            keep.points = voxel_downsample(np.vstack([keep.points, ob.points_world]),
+                                           self.cfg.voxel_m, self.cfg.max_points)
+            keep.frames.add(frame)
+            keep.signs.add(ob.sign)
+            out.append(keep.id)
+        return out
+
+    def obstacles(self, targets: list[MapObject] = ()) -> list[MapObstacle]:
+        """The map's obstacles, without points on the ``targets``' surfaces."""
+        out = []
+        for e in self.entries:
+            if len(e.frames) < self.cfg.min_observations:
+                continue
+            pts = e.points
+            if targets:
+                pts = pts[~explained_by_models(pts, list(targets), self.cfg.target_margin_m)]
+            if len(pts) < self.cfg.min_points:
+                continue
+            T, size = oriented_box(pts)
+            hv, hf = convex_hull(pts)
+            out.append(MapObstacle(id=e.id, points=pts, T_world_box=T, size=size,
+                                   hull_vertices=hv, hull_faces=hf, observations=len(e.frames),
+                                   first_frame=min(e.frames), last_frame=max(e.frames)))
+        return out

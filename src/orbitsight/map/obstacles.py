@@ -1,0 +1,379 @@
+"""Stage 5b: obstacle objects from the residual layer of one frame (paper, section 2.5).
+
+The residual layer is the valid depth inside the workspace minus what the
+segmented targets explain (their refined masks, dilated a little for stereo's
+mixed pixels, and every point within a margin of a known target model's surface)
+minus what the background explains.  The background of an orbital scene is hull
+panels and open space: space gives no depth, and the panels are explained by
+large planes found with Open3D's RANSAC ``segment_plane`` (kept only when their
+inliers cover a large area, so a blanket or a bracket plate is not taken for
+hull), remembered across frames in the world frame.
+
+The rest is clustered in 3-D with DBSCAN (Open3D ``cluster_dbscan``) on a
+voxel-downsampled cloud.  Clustering in 3-D rather than by connected components
+on the image grid keeps a thin cable whole across stereo holes and splits
+objects at depth steps without a tuned discontinuity threshold.
+
+Indirect signs: a detection with a lowered score that a residual cluster touches
+(partial overlap), and a known target not detected in this frame whose projected
+surface lies behind the observed depth (full overlap).  For either, the
+cluster's contour is extended by the min-cut (``orbitsight.refine.refine_mask``
+seeded with the cluster's pixels) and the sign is recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from orbitsight.camera import invert_transform, project, transform_points
+from orbitsight.catalog import get_template
+from orbitsight.map.types import MapObject
+from orbitsight.refine import MinCutConfig, refine_mask
+from orbitsight.structures import DepthFrame, Detection
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    """The residual layer and its clustering."""
+
+    z_range_m: tuple[float, float] = (0.3, 3.5)
+    """Workspace: depth range (left camera z, metres) in which obstacles are sought."""
+    stride_px: int = 2
+    """Pixel stride at which the residual layer is sampled."""
+    target_dilate_px: int = 4
+    """Target masks are dilated by this much (stereo's mixed pixels at their edges)."""
+    model_margin_m: float = 0.03
+    """Points within this distance of a known target model's surface are explained."""
+    plane_distance_m: float = 0.015
+    """Background plane inlier distance at zero range, metres ..."""
+    plane_distance_z2: float = 0.004
+    """... plus this times z^2 (stereo depth noise grows with the square of the range)."""
+    plane_min_area_m2: float = 0.8
+    """A RANSAC plane is background only if its inliers cover this area (voxel count
+    times voxel area): larger than any obstacle of the catalog's kinds."""
+    max_planes: int = 3
+    """Planes sought per frame."""
+    ransac_iterations: int = 200
+    """RANSAC iterations per plane."""
+    plane_merge_deg: float = 5.0
+    """A new plane within this angle ..."""
+    plane_merge_m: float = 0.03
+    """... and this offset of a known one is the same background plane."""
+    voxel_m: float = 0.015
+    """Voxel size of the downsampled residual cloud."""
+    cluster_eps_m: float = 0.045
+    """DBSCAN neighbourhood radius."""
+    cluster_min_points: int = 6
+    """DBSCAN core-point neighbours."""
+    min_cluster_voxels: int = 20
+    """Smaller clusters are noise."""
+    low_score: float = 0.9
+    """Detections scored below this are partial-overlap candidates."""
+    touch_px: int = 6
+    """A cluster this close (pixels) to a low-score detection's mask overlaps it."""
+    occlusion_margin_m: float = 0.05
+    """A known target is hidden where the observed depth is this much in front of it."""
+    fringe_behind_m: float = 0.15
+    """A target's fringe may lie this far behind the target's depth where they touch
+    (the far side of a round target, past what its mask covers)."""
+    hidden_fraction: float = 0.6
+    """... at this fraction of its projected surface samples that have depth."""
+    hidden_samples: int = 300
+    """Surface samples projected per known target for the full-overlap test."""
+    mincut: MinCutConfig = field(default_factory=lambda: MinCutConfig(erode_px=2,
+                                                                       outside_weight=0.0))
+    """Min-cut that extends an indirect sign's contour, seeded by the cluster's pixels; no
+    outside-mask prior (PCL's behaviour): the cluster is known to be short of the object."""
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A background plane n . x + d = 0 in the world frame."""
+
+    normal: np.ndarray
+    """(3,) float64 unit normal, world."""
+    offset: float
+
+    def distance(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) absolute distance of (N, 3) world points, metres."""
+        return np.abs(points_world @ self.normal + self.offset)
+
+
+@dataclass(frozen=True)
+class ObstacleObservation:
+    """One obstacle cluster seen in one frame."""
+
+    points_world: np.ndarray
+    """(N, 3) float64 world points (residual pixels at the config's stride)."""
+    mask: np.ndarray
+    """(H, W) bool pixels of the cluster, left image."""
+    sign: str
+    """'residual', 'partial' (overlaps a low-score detection) or 'hidden' (hides a known target)."""
+    hides: tuple[int, ...] = ()
+    """Map ids of the known targets it hides (sign 'hidden')."""
+
+
+@dataclass(frozen=True)
+class ResidualFrame:
+    """The residual layer of one frame and what was found in it."""
+
+    residual: np.ndarray
+    """(H, W) bool residual pixels (at the stride; others False)."""
+    background: np.ndarray
+    """(H, W) bool pixels explained by background planes."""
+    planes: list[Plane]
+    """Background planes used in this frame (known and new), world."""
+    obstacles: list[ObstacleObservation]
+    hidden: list[int]
+    """Map ids of known targets hidden in this frame."""
+
+
+def explained_by_models(points_world: np.ndarray, models: list[MapObject],
+                        margin_m: float) -> np.ndarray:
+    """(N,) bool: (N, 3) world points within ``margin_m`` of a model's lod-2 surface."""
+    out = np.zeros(len(points_world), bool)
+    for m in models:
+        model = get_template(m.class_name).instantiate(m.params, lod=2)
+        lo, hi = model.bounds
+        p_obj = transform_points(invert_transform(m.T_world_obj), points_world)
+        near = np.all((p_obj > lo - margin_m) & (p_obj < hi + margin_m), axis=1)
+        if near.any():
+            out[np.flatnonzero(near)[model.sdf(p_obj[near]) < margin_m]] = True
+    return out
+
+
+def find_planes(points: np.ndarray, range_m: float,
+                cfg: ObstacleConfig) -> list[tuple[np.ndarray, float]]:
+    """Large planes (n (3,), d) in (N, 3) points of one frame, same frame as the points;
+    ``range_m`` (typical camera distance) sets the inlier distance."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(0)  # RANSAC: the same frame gives the same planes
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd = pcd.voxel_down_sample(cfg.voxel_m * 2)
+    min_inliers = cfg.plane_min_area_m2 / (cfg.voxel_m * 2) ** 2
+    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * range_m ** 2
+    planes = []
+    for _ in range(cfg.max_planes):
+        if len(pcd.points) < max(min_inliers, 3):
+            break
+        model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations)
+        if len(inl) < min_inliers:
+            break
+        n = np.asarray(model[:3], np.float64)
+        s = np.linalg.norm(n)
+        planes.append((n / s, float(model[3]) / s))
+        pcd = pcd.select_by_index(inl, invert=True)
+    return planes
+
+
+def merge_planes(known: list[Plane], new: list[Plane], cfg: ObstacleConfig) -> list[Plane]:
+    """``known`` plus the planes of ``new`` that are not already known."""
+    out = list(known)
+    cos = np.cos(np.radians(cfg.plane_merge_deg))
+    for p in new:
+        if not any(abs(p.normal @ q.normal) > cos and abs(
+                p.offset - np.sign(p.normal @ q.normal) * q.offset) < cfg.plane_merge_m
+                   for q in out):
+            out.append(p)
+    return out
+
+
+def hidden_targets(depth: DepthFrame, T_world_cam: np.ndarray, K: np.ndarray, dist: np.ndarray,
+                   candidates: list[MapObject], cfg: ObstacleConfig) -> dict[int, np.ndarray]:
+    """Known targets wholly hidden by something nearer: map id -> (H, W) bool pixels
+    where the observed depth lies in front of the target's projected surface."""
+    from orbitsight.eval.shape import model_surface
+
+    h, w = depth.depth.shape
+    T_cam_world = invert_transform(T_world_cam)
+    out = {}
+    for m in candidates:
+        pts = model_surface(m.class_name, m.params, T_cam_world @ m.T_world_obj, 0,
+                            cfg.hidden_samples, 0)
+        uv = project(K, dist, pts)
+        ok = np.isfinite(uv).all(axis=1)
+        u, v = np.rint(uv[ok]).astype(int).T if ok.any() else (np.zeros(0, int),) * 2
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        if inside.sum() < 10:
+            continue
+        u, v, z = u[inside], v[inside], pts[ok][inside, 2]
+        d = depth.depth[v, u]
+        has = np.isfinite(d)
+        front = has & (d < z - cfg.occlusion_margin_m)
+        if has.sum() < 10 or front.sum() < cfg.hidden_fraction * has.sum():
+            continue
+        sil = np.zeros((h, w), np.uint8)
+        hull = cv2.convexHull(np.stack([u, v], 1).astype(np.int32))
+        cv2.fillConvexPoly(sil, hull, 1)
+        with np.errstate(invalid="ignore"):
+            out[m.id] = sil.astype(bool) & (depth.depth < z.max() - cfg.occlusion_margin_m)
+    return out
+
+
+def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    if r <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+
+
+def _upsample(grid_mask: np.ndarray, s: int) -> np.ndarray:
+    """A mask set on the stride-s grid, each grid pixel filling its s x s block."""
+    h, w = grid_mask.shape
+    return np.kron(grid_mask[::s, ::s], np.ones((s, s), bool))[:h, :w]
+
+
+def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
+            cfg: ObstacleConfig) -> np.ndarray:
+    """The min-cut's extension of a cluster's pixels, minus targets and background."""
+    det = Detection(0, "obstacle", 1.0, mask, np.zeros((0, 3)))
+    ref = refine_mask(det, depth, None, cfg.mincut)
+    return (ref.mask | mask) & ~blocked if ref.mask.any() else mask
+
+
+def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
+                       target_scores: list[float], T_world_cam: np.ndarray, K: np.ndarray,
+                       dist: np.ndarray, models: list[MapObject],
+                       hidden_candidates: list[MapObject] = (),
+                       known_planes: list[Plane] = (),
+                       cfg: ObstacleConfig = ObstacleConfig()) -> ResidualFrame:
+    """The residual layer of one frame and its obstacle clusters.
+
+    depth: the frame's DepthFrame (left camera); target_masks: (H, W) bool refined
+    masks of this frame's detections with their scores; models: known target
+    models in the world (map objects, this frame's included) whose surfaces explain
+    points; hidden_candidates: those not detected in this frame (full-overlap
+    test); known_planes: background planes found in earlier frames.
+    """
+    h, w = depth.depth.shape
+    if len(target_masks) != len(target_scores):
+        raise ValueError(f"{len(target_masks)} masks but {len(target_scores)} scores")
+    for m in target_masks:
+        if m.shape != (h, w):
+            raise ValueError(f"target mask shape {m.shape} differs from depth shape {(h, w)}")
+    z = depth.depth
+    lo, hi = cfg.z_range_m
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z >= lo) & (z <= hi)
+    grid = np.zeros((h, w), bool)
+    grid[::cfg.stride_px, ::cfg.stride_px] = True
+    targets = np.zeros((h, w), bool)
+    for m in target_masks:
+        targets |= m
+    targets = _dilate(targets, cfg.target_dilate_px)
+    cand = valid & grid & ~targets
+    vs, us = np.nonzero(cand)
+    P_cam = depth.points_cam[vs, us].astype(np.float64)
+    P_world = transform_points(T_world_cam, P_cam)
+    keep = ~explained_by_models(P_world, list(models), cfg.model_margin_m)
+    # background: known planes first, then large new planes in what is left
+    planes = list(known_planes)
+    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * P_cam[:, 2] ** 2
+    bg = np.zeros(len(P_world), bool)
+    for p in planes:
+        bg |= p.distance(P_world) < thr
+    rest = keep & ~bg
+    z_med = float(np.median(P_cam[rest, 2])) if rest.any() else 1.0
+    new = [Plane(n, d) for n, d in find_planes(P_world[rest], z_med, cfg)]
+    planes = merge_planes(planes, new, cfg)
+    for p in planes[len(known_planes):]:
+        bg |= p.distance(P_world) < thr
+    background = np.zeros((h, w), bool)
+    background[vs[bg], us[bg]] = True
+    keep &= ~bg
+    residual = np.zeros((h, w), bool)
+    residual[vs[keep], us[keep]] = True
+    hidden = hidden_targets(depth, T_world_cam, K, dist, list(hidden_candidates), cfg)
+    raw_targets = np.zeros((h, w), bool)
+    for m in target_masks:
+        raw_targets |= m
+
+    def blocked_full() -> np.ndarray:
+        # full-resolution pixels of targets and background, for the min-cut's extension
+        bv, bu = np.nonzero(valid & ~raw_targets)
+        pw = transform_points(T_world_cam, depth.points_cam[bv, bu].astype(np.float64))
+        tz = cfg.plane_distance_m + cfg.plane_distance_z2 * depth.depth[bv, bu] ** 2
+        on = np.zeros(len(pw), bool)
+        for p in planes:
+            on |= p.distance(pw) < tz
+        out = raw_targets.copy()
+        out[bv[on], bu[on]] = True
+        return out
+
+    obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
+                          blocked_full, target_masks, target_scores, hidden, T_world_cam, cfg)
+    return ResidualFrame(residual, background, planes, obstacles, sorted(hidden))
+
+
+def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
+              zimg: np.ndarray, cfg: ObstacleConfig) -> int | None:
+    """Index of the confident detection this cluster is a fringe of, if any: it touches
+    the detection's mask in the image, is smaller, and its depth lies within the
+    target's depth span where they touch (stereo's spill past a silhouette, or a
+    mask that fell short).  An occluder in front, or something behind, is not."""
+    near = _dilate(mask, cfg.touch_px)
+    finite = np.isfinite(zimg)
+    for k, m in enumerate(target_masks):
+        if not confident[k] or not (near & m).any() or n_cluster >= m.sum():
+            continue
+        # the target's depth where they touch; stereo often has none right at a
+        # silhouette, so look a little farther in, then anywhere on the target
+        for region in (near & m, _dilate(mask, 4 * cfg.touch_px) & m, m):
+            if (region & finite).any():
+                z_lo, z_hi = np.percentile(zimg[region & finite], [10, 90])
+                break
+        else:
+            return k
+        if z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
+            return k
+    return None
+
+
+def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, target_scores,
+              hidden, T_world_cam, cfg) -> list[ObstacleObservation]:
+    import open3d as o3d
+
+    h, w = depth.depth.shape
+    if len(P_world) < cfg.min_cluster_voxels:
+        return []
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P_world))
+    down = pcd.voxel_down_sample(cfg.voxel_m)
+    labels = np.asarray(down.cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
+    V = np.asarray(down.points)
+    d, nn = cKDTree(V).query(P_world, k=1)
+    pix_label = np.where(d <= cfg.voxel_m, labels[nn], -1)
+    low = [_dilate(m, cfg.touch_px) for m, s in zip(target_masks, target_scores, strict=True)
+           if s < cfg.low_score]
+    confident = [s >= cfg.low_score for s in target_scores]
+    out = []
+    for lab in range(int(labels.max()) + 1 if len(labels) else 0):
+        if (labels == lab).sum() < cfg.min_cluster_voxels:
+            continue
+        sel = pix_label == lab
+        mask = np.zeros((h, w), bool)
+        mask[vs[sel], us[sel]] = True
+        mask = _upsample(mask, cfg.stride_px) & depth.valid & ~blocked
+        hides = tuple(i for i, hm in hidden.items() if (hm & mask).any())
+        partial = any((lm & mask).any() for lm in low)
+        z_cl = float(np.median(depth.depth[vs[sel], us[sel]]))
+        if not hides and not partial and _fringe_of(
+                mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks, confident,
+                depth.depth, cfg) is not None:
+            continue
+        sign = "hidden" if hides else "partial" if partial else "residual"
+        pts = P_world[sel]
+        if sign != "residual":
+            ext = _extend(mask, depth, blocked_full(), cfg)
+            grid = np.zeros((h, w), bool)
+            grid[::cfg.stride_px, ::cfg.stride_px] = True
+            ev, eu = np.nonzero(ext & grid & depth.valid)
+            if len(ev):
+                pts = transform_points(T_world_cam, depth.points_cam[ev, eu].astype(np.float64))
+            mask = ext
+        out.append(ObstacleObservation(pts, mask, sign, hides))
+    return out

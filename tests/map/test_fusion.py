@@ -1,0 +1,179 @@
+"""Fusion of per-frame estimates: association, SE(3) averaging with symmetries,
+moving objects, the min-observations rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import synthetic as S
+from scipy.spatial.transform import Rotation
+
+from orbitsight.catalog import get_template
+from orbitsight.eval.pose_error import rotation_error_deg
+from orbitsight.map.fusion import (
+    FusionConfig,
+    ObjectFusion,
+    align_to_symmetry,
+    mean_rotation,
+    robust_mean,
+)
+
+
+def _noisy(rng, T, sigma_t=0.01, sigma_deg=2.0):
+    out = T.copy()
+    out[:3, :3] = Rotation.from_rotvec(rng.normal(size=3) * np.radians(sigma_deg)).as_matrix() \
+        @ T[:3, :3]
+    out[:3, 3] += rng.normal(size=3) * sigma_t
+    return out
+
+
+def test_two_objects_of_one_class_and_one_of_another_give_three_tracks():
+    rng = np.random.default_rng(0)
+    truth = [("oru_box", S.pose([0, 0, 2])), ("oru_box", S.pose([1.0, 0, 2])),
+             ("handrail", S.pose([0.05, 0, 2.1]))]
+    fusion = ObjectFusion()
+    for f in range(6):
+        order = rng.permutation(3)  # estimates come in any order
+        ests = [S.estimate(truth[i][0], _noisy(rng, truth[i][1]), detection=k)
+                for k, i in enumerate(order)]
+        ids = fusion.update(f, ests)
+        assert len(set(ids)) == 3
+    objs = fusion.objects()
+    assert len(objs) == 3 and all(o.observations == 6 for o in objs)
+    for cls, T in truth:
+        near = [o for o in objs if o.class_name == cls
+                and np.linalg.norm(o.T_world_obj[:3, 3] - T[:3, 3]) < 0.02]
+        assert len(near) == 1
+
+
+def test_fused_pose_beats_single_frames_and_reports_its_spread():
+    rng = np.random.default_rng(1)
+    T = S.pose([0.3, -0.2, 1.5], [0.3, 0.2, 0.1])
+    fusion = ObjectFusion()
+    single = []
+    for f in range(30):
+        e = S.estimate("oru_box", _noisy(rng, T, 0.02, 3.0),
+                       params={"L": 0.45 + rng.normal() * 0.02, "W": 0.3, "H": 0.25})
+        single.append(np.linalg.norm(e.T_world_obj[:3, 3] - T[:3, 3]))
+        fusion.update(f, [e])
+    (o,) = fusion.objects()
+    err = np.linalg.norm(o.T_world_obj[:3, 3] - T[:3, 3])
+    assert err < 0.5 * np.median(single)
+    assert rotation_error_deg(o.T_world_obj[:3, :3], T[:3, :3]) < 1.5
+    assert abs(o.params["L"] - 0.45) < 0.01
+    assert 0.01 < o.pose_std[3] < 0.03 and 0.01 < o.param_std["L"] < 0.03
+    assert o.observations == 30 and o.first_frame == 0 and o.last_frame == 29
+
+
+def test_an_outlier_does_not_move_the_mean():
+    v = np.array([[0.0], [0.01], [-0.01], [0.005], [5.0]])
+    mean, std, ok = robust_mean(v, np.ones(5), trim=3.0, floor=0.01)
+    assert ok.tolist() == [True, True, True, True, False]
+    assert abs(mean[0] - 0.00125) < 1e-9 and std[0] < 0.01
+
+
+def test_solar_panel_flips_are_aligned_before_averaging():
+    rng = np.random.default_rng(2)
+    tpl = get_template("solar_panel")
+    R = Rotation.from_rotvec([0.2, -0.4, 0.9]).as_matrix()
+    flip = tpl.symmetries[0].rotation()  # pi about x leaves the panel's shape unchanged
+    Rs = np.stack([Rotation.from_rotvec(rng.normal(size=3) * 0.03).as_matrix() @ R
+                   @ (flip if i % 2 else np.eye(3)) for i in range(10)])
+    naive = Rotation.from_matrix(Rs).mean().as_matrix()
+    fused, std = mean_rotation(Rs, np.ones(10), tpl.symmetries, FusionConfig())
+    assert rotation_error_deg(fused, R, tpl.symmetries) < 2.0
+    assert rotation_error_deg(naive, R, tpl.symmetries) > 20.0
+    assert np.all(std < np.radians(4))
+
+
+def test_continuous_symmetry_is_aligned_in_closed_form():
+    tpl = get_template("antenna_dish")  # any rotation about z
+    R_ref = Rotation.from_rotvec([0.3, 0.1, -0.2]).as_matrix()
+    spin = Rotation.from_rotvec([0, 0, 1.3]).as_matrix()
+    aligned = align_to_symmetry(R_ref @ spin, R_ref, tpl.symmetries)
+    assert np.allclose(aligned, R_ref, atol=1e-9)
+    # without a symmetry nothing changes
+    assert np.allclose(align_to_symmetry(R_ref @ spin, R_ref, ()), R_ref @ spin)
+
+
+def test_moving_object_is_tracked_not_duplicated():
+    rng = np.random.default_rng(3)
+    fusion = ObjectFusion()
+    v = np.array([0.012, 0.0, 0.004])  # metres per frame
+    for f in range(25):
+        T = S.pose(np.array([0.0, 0.1, 1.8]) + f * v, [0, 0, 0.02 * f])
+        fusion.update(f, [S.estimate("fuel_tank", _noisy(rng, T, 0.005, 1.0))])
+    (o,) = fusion.objects()
+    assert o.moving and o.observations == 25
+    last = np.array([0.0, 0.1, 1.8]) + 24 * v
+    assert np.linalg.norm(o.T_world_obj[:3, 3] - last) < 0.01
+
+
+def test_still_object_with_noise_is_not_moving():
+    rng = np.random.default_rng(4)
+    fusion = ObjectFusion()
+    for f in range(25):
+        fusion.update(f, [S.estimate("fuel_tank", _noisy(rng, S.pose([0, 0, 2]), 0.015))])
+    (o,) = fusion.objects()
+    assert not o.moving
+
+
+def test_seen_once_does_not_enter_the_map():
+    fusion = ObjectFusion()
+    fusion.update(0, [S.estimate("oru_box", S.pose([0, 0, 2])),
+                      S.estimate("handrail", S.pose([1, 0, 2]))])
+    fusion.update(1, [S.estimate("oru_box", S.pose([0, 0.005, 2]))])
+    assert [o.class_name for o in fusion.objects()] == ["oru_box"]
+    assert len(fusion.objects(min_observations=1)) == 2
+    assert len(ObjectFusion(FusionConfig(min_observations=1)).objects()) == 0
+
+
+def test_far_estimate_starts_a_new_track_and_class_never_mixes():
+    fusion = ObjectFusion()
+    fusion.update(0, [S.estimate("oru_box", S.pose([0, 0, 2]))])
+    a = fusion.update(1, [S.estimate("oru_box", S.pose([0.8, 0, 2]))])
+    b = fusion.update(2, [S.estimate("handrail", S.pose([0, 0, 2]))])
+    assert len(fusion.tracks) == 3 and a != b
+
+
+def test_duplicate_tracks_never_seen_together_are_merged_at_output():
+    fusion = ObjectFusion(FusionConfig(gate_min_m=0.05, gate_size_factor=0.05))
+    fusion.update(0, [S.estimate("oru_box", S.pose([0, 0, 2]))])
+    fusion.update(1, [S.estimate("oru_box", S.pose([0.06, 0, 2]))])  # outside the tight gate
+    fusion.update(2, [S.estimate("oru_box", S.pose([0.0, 0, 2]))])
+    fusion.update(3, [S.estimate("oru_box", S.pose([0.06, 0, 2]))])
+    assert len(fusion.tracks) == 2
+    (o,) = fusion.objects()
+    assert o.observations == 4
+
+
+@pytest.mark.parametrize("bad", [np.zeros((0, 1))])
+def test_robust_mean_of_nothing_is_an_error(bad):
+    with pytest.raises((ValueError, ZeroDivisionError, IndexError)):
+        robust_mean(bad, np.ones(0), 3.0, 0.01)
+
+
+def test_spinning_object_is_reported_at_its_last_attitude():
+    rng = np.random.default_rng(5)
+    fusion = ObjectFusion()
+    for f in range(20):
+        T = S.pose([0.2, 0.0, 1.5], [0.0, 0.03 * f, 0.0])  # 1.7 degrees per frame
+        fusion.update(f, [S.estimate("oru_box", _noisy(rng, T, 0.003, 1.0))])
+    (o,) = fusion.objects()
+    assert o.moving
+    R_last = S.pose([0, 0, 0], [0.0, 0.03 * 19, 0.0])[:3, :3]
+    assert rotation_error_deg(o.T_world_obj[:3, :3], R_last) < 1.5
+    assert np.linalg.norm(o.T_world_obj[:3, 3] - [0.2, 0.0, 1.5]) < 0.005
+
+
+def test_one_flipped_frame_does_not_make_a_still_object_move():
+    rng = np.random.default_rng(6)
+    fusion = ObjectFusion()
+    T = S.pose([0, 0, 2], [0.1, 0.2, 0.3])
+    for f in range(20):
+        Tf = _noisy(rng, T, 0.005, 1.0)
+        if f == 10:
+            Tf[:3, :3] = Tf[:3, :3] @ Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()
+        fusion.update(f, [S.estimate("oru_box", Tf)])
+    (o,) = fusion.objects()
+    assert not o.moving and rotation_error_deg(o.T_world_obj[:3, :3], T[:3, :3]) < 1.0

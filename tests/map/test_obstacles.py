@@ -1,0 +1,132 @@
+"""The residual layer on analytic depth images: background planes, clusters, the
+indirect signs (partial and full overlap), target fringes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import synthetic as S
+
+from orbitsight.map.builder import MapBuilder, MapConfig
+from orbitsight.map.obstacles import ObstacleConfig, Plane, residual_obstacles
+from orbitsight.map.voxel import VoxelConfig
+
+R = S.rays()
+WALL = S.plane_hits(R, [0, 0.3, -1], [0, 0, 2.5])  # a tilted hull panel 2.5 m away
+BALL_C, BALL_R = np.array([0.25, -0.1, 1.6]), 0.12
+
+
+def _frame(*extra):
+    return S.depth_frame(WALL, *extra)
+
+
+CFG = ObstacleConfig()
+
+
+def _run(depth, masks=(), scores=(), models=(), hidden=(), planes=(), cfg=CFG):
+    return residual_obstacles(depth, list(masks), list(scores), np.eye(4), S.K, S.DIST,
+                              list(models), list(hidden), list(planes), cfg)
+
+
+def test_panel_alone_is_background_and_gives_no_obstacle():
+    depth, _ = _frame()
+    res = _run(depth)
+    assert res.obstacles == [] and len(res.planes) == 1
+    n = res.planes[0].normal
+    assert abs(abs(n @ np.array([0, 0.3, -1]) / np.linalg.norm([0, 0.3, -1])) - 1) < 1e-3
+    assert res.background.sum() > 0.9 * (depth.valid[::2, ::2]).sum()
+
+
+def test_ball_in_front_of_the_panel_is_one_obstacle():
+    depth, idx = _frame(S.sphere_hits(R, BALL_C, BALL_R))
+    res = _run(depth)
+    (ob,) = res.obstacles
+    assert ob.sign == "residual"
+    d = np.linalg.norm(ob.points_world - BALL_C, axis=1)
+    assert np.all(np.abs(d - BALL_R) < 0.01)  # every point on the ball's surface
+    ball = idx == 1
+    assert (ob.mask & ball).sum() / ball.sum() > 0.9 and (ob.mask & ~ball).sum() < 0.05 * ball.sum()
+
+
+def test_known_plane_is_reused_and_small_planes_are_not_background():
+    depth, _ = _frame(S.sphere_hits(R, BALL_C, BALL_R))
+    known = _run(depth).planes
+    res = _run(depth, planes=known)
+    assert len(res.planes) == 1 and len(res.obstacles) == 1
+    # a panel smaller than plane_min_area_m2 in view is not background
+    small = S.plane_hits(R, [0, 0, -1], [0, 0, 1.2])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    small[(np.abs(u - 80) > 20) | (np.abs(v - 60) > 15)] = np.inf
+    depth, _ = S.depth_frame(small)
+    res = _run(depth)
+    assert res.planes == [] and len(res.obstacles) == 1
+
+
+def test_target_mask_and_model_explain_their_points():
+    depth, idx = _frame(S.sphere_hits(R, BALL_C, BALL_R))
+    ball = idx == 1
+    res = _run(depth, masks=[ball], scores=[1.0])
+    assert res.obstacles == []
+    # a mask that fell short: the fringe left outside is still the target's
+    inner = ball.copy()
+    inner[:, :int(np.median(np.nonzero(ball)[1]))] = False
+    assert _run(depth, masks=[inner], scores=[1.0]).obstacles == []
+
+
+def test_partial_overlap_with_a_low_score_detection_is_extended_by_the_min_cut():
+    ball_hits = S.sphere_hits(R, BALL_C, BALL_R)
+    box_t = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    box_t[(np.abs(u - 105) > 18) | (np.abs(v - 55) > 18)] = np.inf
+    depth, idx = _frame(ball_hits, box_t)
+    target = idx == 2
+    res = _run(depth, masks=[target], scores=[0.5])
+    (ob,) = res.obstacles
+    assert ob.sign == "partial"
+    ball = idx == 1
+    assert (ob.mask & ball).sum() / ball.sum() > 0.9
+    assert not (ob.mask & target).any()
+    # the same with a confident detection: an ordinary residual obstacle
+    (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
+    assert ob.sign == "residual"
+
+
+def test_obstacle_wholly_hiding_a_mapped_target_keeps_the_target_and_adds_the_obstacle():
+    T_box = S.pose([0.0, 0.0, 2.0])
+    builder = MapBuilder(S.K, S.DIST, MapConfig(voxel=VoxelConfig(pixel_step=4)))
+    box_hits = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0 - 0.125])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    box_hits[(np.abs(u - 79.5) > 16.8) | (np.abs(v - 59.5) > 12.1)] = np.inf  # its front face
+    for f in range(2):  # the box is seen and mapped
+        depth, idx = _frame(box_hits)
+        builder.update(f, np.eye(4), depth, [idx == 1], [1.0],
+                       [S.estimate("oru_box", T_box)])
+    occluder = S.sphere_hits(R, [0.0, 0.0, 1.2], 0.3)  # nearer and wider than the box
+    for f in range(2, 4):
+        depth, idx = _frame(box_hits, occluder)
+        assert not (idx == 1).any()  # wholly hidden
+        builder.update(f, np.eye(4), depth, [], [], [])
+        assert builder.last.hidden == [builder.fusion.tracks[0].id]
+        (ob,) = builder.last.obstacles
+        assert ob.sign == "hidden" and ob.hides == (builder.fusion.tracks[0].id,)
+    scene = builder.scene()
+    (obj,) = scene.objects
+    assert obj.class_name == "oru_box" and obj.observations == 2
+    (obs,) = scene.obstacles
+    assert obs.observations == 2
+    d = np.linalg.norm(obs.points - [0.0, 0.0, 1.2], axis=1)
+    assert np.all(np.abs(d - 0.3) < 0.01)
+    assert obs.id != obj.id
+
+
+def test_bad_inputs_are_named():
+    depth, _ = _frame()
+    with pytest.raises(ValueError, match="masks but 0 scores"):
+        _run(depth, masks=[np.zeros((S.H, S.W), bool)])
+    with pytest.raises(ValueError, match="mask shape"):
+        _run(depth, masks=[np.zeros((5, 5), bool)], scores=[1.0])
+
+
+def test_plane_distance():
+    p = Plane(np.array([0.0, 0.0, 1.0]), -2.0)
+    assert np.allclose(p.distance(np.array([[0, 0, 2.5], [1, 1, 1.0]])), [0.5, 1.0])
