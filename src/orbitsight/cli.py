@@ -155,11 +155,13 @@ def _frames_arg(a) -> list[int] | None:
 
 def _run_run(a) -> int:
     from orbitsight.fit import FitConfig
+    from orbitsight.map import MapConfig
     from orbitsight.pipeline import PipelineConfig, run_recording
 
-    cfg = PipelineConfig(fit=FitConfig(cloud_only=a.cloud_fit))
+    map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
+    cfg = PipelineConfig(fit=FitConfig(cloud_only=a.cloud_fit), map=map_cfg)
     out = run_recording(a.recording, a.out, _detector(a), cfg, frames=_frames_arg(a),
-                        progress=not a.quiet)
+                        progress=not a.quiet, lod=a.lod)
     print(out)
     return 0
 
@@ -170,6 +172,13 @@ def _run_eval(a) -> int:
     report = evaluate(a.recording, a.results)
     table = format_report(report)
     print(table)
+    map_table = None
+    if (a.results / "scene.json").is_file():  # the run wrote a map: score it too
+        from orbitsight.map.evaluate import evaluate_map, format_map_report
+
+        report["map"] = evaluate_map(a.recording, a.results)
+        map_table = format_map_report(report["map"])
+        print("\n" + map_table)
     if a.md:
         from datetime import UTC, datetime
 
@@ -178,6 +187,8 @@ def _run_eval(a) -> int:
         head = (f"`orbitsight eval {a.recording} {a.results}` ({a.label}), "
                 f"{datetime.now(UTC).strftime('%Y-%m-%d')}, {machine_line()}\n\n")
         write_block(a.md, head + table, f"eval-{a.label}")
+        if map_table is not None:
+            write_block(a.md, head + map_table, f"map-{a.label}")
     if a.json:
         import json
 
@@ -287,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fit objects with fewer than 3 keypoints from their point cloud "
                    "(off by default: unreliable for round and flat classes)")
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
+    p.add_argument("--lod", type=int, choices=[0, 1, 2], default=2,
+                   help="level of detail of the exported map's models (default 2)")
+    p.add_argument("--no-map", action="store_true",
+                   help="no map: skip fusion and obstacles, write no scene files")
+    p.add_argument("--no-voxel", action="store_true",
+                   help="map without the occupancy voxel map (free space)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("eval", help="score a results folder against a recording's ground truth")
     p.add_argument("recording", type=Path)

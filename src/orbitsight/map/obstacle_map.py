@@ -55,27 +55,41 @@ def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.
         voxel_m *= 2
 
 
-def oriented_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """PCA oriented bounding box of (N, 3) points: (T_world_box (4, 4), size (3,)).
+def oriented_box(points: np.ndarray, step_deg: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Oriented bounding box of (N, 3) points: (T_world_box (4, 4), size (3,)).
 
-    The axes are the principal directions (right-handed); the centre is the middle
-    of the points' extent along them."""
+    PCA gives the axes; since PCA is ambiguous for near-round sections (a cube's
+    axes can come out at 45 degrees), the box is then turned about each principal
+    axis in ``step_deg`` steps and the smallest volume kept.  Right-handed axes; the
+    centre is the middle of the points' extent."""
     p = np.asarray(points, np.float64)
     if len(p) == 0:
         raise ValueError("oriented_box needs at least one point")
     c = p.mean(axis=0)
+    R = np.eye(3)
     if len(p) >= 3:
         _, _, Vt = np.linalg.svd(p - c, full_matrices=False)
-        R = Vt.T if Vt.shape == (3, 3) else np.eye(3)
-    else:
-        R = np.eye(3)
+        if Vt.shape == (3, 3):
+            R = Vt.T
     if np.linalg.det(R) < 0:
         R[:, 2] *= -1
-    q = (p - c) @ R
+    q0 = p - c
+    best, best_vol = R, np.inf
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        for t in np.radians(np.arange(0.0, 90.0, step_deg)):
+            Rk = R.copy()
+            Rk[:, i] = np.cos(t) * R[:, i] + np.sin(t) * R[:, j]
+            Rk[:, j] = -np.sin(t) * R[:, i] + np.cos(t) * R[:, j]
+            q = q0 @ Rk
+            vol = float(np.prod(q.max(axis=0) - q.min(axis=0) + 1e-9))
+            if vol < best_vol - 1e-15:
+                best, best_vol = Rk, vol
+    q = q0 @ best
     lo, hi = q.min(axis=0), q.max(axis=0)
     T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = c + R @ ((lo + hi) / 2)
+    T[:3, :3] = best
+    T[:3, 3] = c + best @ ((lo + hi) / 2)
     return T, hi - lo
 
 

@@ -312,14 +312,27 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
               zimg: np.ndarray, cfg: ObstacleConfig) -> int | None:
-    """Index of the confident detection this cluster is a fringe of, if any: it touches
-    the detection's mask in the image, is smaller, and its depth lies within the
-    target's depth span where they touch (stereo's spill past a silhouette, or a
-    mask that fell short).  An occluder in front, or something behind, is not."""
+    """Index of the confident detection this cluster is a fringe of, if any.
+
+    A fringe touches the detection's mask in the image (directly, or through
+    pixels in front of the target: a piece of the target seen past an occluder),
+    is smaller than the mask, and its depth lies within the target's depth span
+    where they touch: stereo's spill past a silhouette, or a mask that fell short.
+    An occluder in front, or something behind, is not a fringe."""
     near = _dilate(mask, cfg.touch_px)
     finite = np.isfinite(zimg)
     for k, m in enumerate(target_masks):
-        if not confident[k] or not (near & m).any() or n_cluster >= m.sum():
+        if not confident[k] or n_cluster >= m.sum():
+            continue
+        if (m & finite).any() and not (near & m).any():
+            with np.errstate(invalid="ignore"):
+                front = finite & (zimg < np.percentile(zimg[m & finite], 10)
+                                  - cfg.occlusion_margin_m)
+            n, comp = cv2.connectedComponents(front.astype(np.uint8), connectivity=8)
+            touching = np.unique(comp[_dilate(m, cfg.touch_px) & front])
+            if not touching.size or not (near & np.isin(comp, touching) & front).any():
+                continue
+        elif not (near & m).any():
             continue
         # the target's depth where they touch; stereo often has none right at a
         # silhouette, so look a little farther in, then anywhere on the target

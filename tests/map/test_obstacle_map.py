@@ -1,0 +1,92 @@
+"""Obstacles kept across frames: merging, boxes, hulls, targets never reported."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import synthetic as S
+import trimesh
+
+from orbitsight.map.obstacle_map import (
+    ObstacleMap,
+    convex_hull,
+    oriented_box,
+    voxel_downsample,
+)
+from orbitsight.map.obstacles import ObstacleObservation
+from orbitsight.map.types import MapObject
+
+
+def _box_points(size, T, n=3000, seed=0):
+    pts = trimesh.creation.box(extents=size).sample(n, seed=seed)
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _obs(points):
+    return ObstacleObservation(points, np.zeros((2, 2), bool), "residual")
+
+
+def test_oriented_box_of_a_rotated_box():
+    T = S.pose([0.3, -0.2, 1.5], [0.4, -0.3, 0.8])
+    Tb, size = oriented_box(_box_points((0.4, 0.2, 0.05), T))
+    assert np.allclose(np.sort(size), [0.05, 0.2, 0.4], atol=0.01)  # 3-degree steps
+    assert np.allclose(Tb[:3, 3], T[:3, 3], atol=0.005)
+    assert np.isclose(np.linalg.det(Tb[:3, :3]), 1.0)
+    with pytest.raises(ValueError, match="at least one point"):
+        oriented_box(np.zeros((0, 3)))
+
+
+def test_convex_hull_is_closed_and_outward_even_when_flat():
+    pts = _box_points((0.3, 0.2, 0.1), np.eye(4))
+    v, f = convex_hull(pts)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    assert mesh.is_watertight and mesh.volume > 0
+    assert abs(mesh.volume - 0.006) < 0.0003
+    flat = np.random.default_rng(0).random((50, 3)) * [1, 1, 0]
+    v, f = convex_hull(flat)
+    assert len(f) > 0
+    assert len(convex_hull(flat[:3])[1]) == 0
+
+
+def test_voxel_downsample_caps_the_count():
+    pts = np.random.default_rng(1).random((5000, 3))
+    out = voxel_downsample(pts, 0.01, 500)
+    assert len(out) <= 500 and np.all((out >= 0) & (out <= 1))
+
+
+def test_overlapping_observations_merge_and_distinct_ones_do_not():
+    a = _box_points((0.2, 0.2, 0.2), S.pose([0, 0, 1.5]))
+    b = _box_points((0.2, 0.2, 0.2), S.pose([0.05, 0, 1.5]), seed=1)  # overlaps a
+    c = _box_points((0.1, 0.1, 0.1), S.pose([1.0, 0, 1.5]))
+    om = ObstacleMap()
+    ida = om.update(0, [_obs(a), _obs(c)])
+    idb = om.update(1, [_obs(b)])
+    assert idb[0] == ida[0] and len(om.entries) == 2
+    out = om.obstacles()
+    assert [o.id for o in out] == [ida[0]]  # c was seen once
+    (o,) = out
+    assert o.observations == 2 and o.first_frame == 0 and o.last_frame == 1
+    q = (o.points - o.T_world_box[:3, 3]) @ o.T_world_box[:3, :3]
+    assert np.all(np.abs(q) <= o.size / 2 + 1e-9)  # the box holds every point
+    assert 0.2 * 0.2 * 0.25 * 0.95 < np.prod(o.size) < 1.6 * 0.2 * 0.2 * 0.25
+
+
+def test_a_bridging_observation_merges_two_obstacles():
+    a = _box_points((0.1, 0.1, 0.1), S.pose([0, 0, 1.5]))
+    b = _box_points((0.1, 0.1, 0.1), S.pose([0.3, 0, 1.5]))
+    bridge = _box_points((0.4, 0.1, 0.1), S.pose([0.15, 0, 1.5]))
+    om = ObstacleMap()
+    om.update(0, [_obs(a), _obs(b)])
+    om.update(1, [_obs(bridge)])
+    assert len(om.entries) == 1
+
+
+def test_points_on_a_map_target_are_not_an_obstacle():
+    T = S.pose([0, 0, 2.0])
+    target = MapObject(1, "oru_box", 1, 1.0, 2, {"L": 0.45, "W": 0.325, "H": 0.25}, T)
+    on_target = _box_points((0.45, 0.325, 0.25), T)
+    om = ObstacleMap()
+    for f in range(2):
+        om.update(f, [_obs(on_target)])
+    assert len(om.obstacles()) == 1
+    assert om.obstacles([target]) == []
