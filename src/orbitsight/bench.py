@@ -176,6 +176,50 @@ def bench_pipeline(frames: int = 20) -> str:
     return "\n".join(lines)
 
 
+def bench_map(frames: int = 20) -> str:
+    """Stage 5 cost per frame: fusion (association and filtering), the residual layer's
+    obstacles, the voxel map, on a fresh generated RGB-D recording with hull, targets and
+    obstacles (seed 91011), degraded oracle detections."""
+    import numpy as np
+
+    from orbitsight.detect.oracle import DEGRADED, OracleDetector
+    from orbitsight.io.recording import Recording
+    from orbitsight.map import MapBuilder
+    from orbitsight.pipeline import process_frame
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    n = min(frames, 12)
+    tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
+    try:
+        path = generate_recording(tmp / "rec", 91011, GenerateOptions(
+            frames=n, seed=91011, depth=True, progress=False))
+        rec, det = Recording(path), OracleDetector(path, DEGRADED)
+        builder = MapBuilder(rec.rig.K_left, rec.rig.dist_left)
+        rows = []
+        for f in rec.frames:
+            res = process_frame(rec, f, det)
+            t = builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
+                               res.objects)
+            rows.append((t["fusion"], t["obstacles"], t["voxel"], len(res.objects),
+                         len(builder.last.obstacles)))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    a = np.array(rows[1:])  # the first frame pays Open3D's import
+    scene = builder.scene()
+    names = ("association + filter", "obstacles (residual layer, planes, DBSCAN)",
+             "voxel map integrate")
+    lines = ["| step | median ms | max ms |", "| --- | ---: | ---: |"]
+    lines += [f"| {name} | {np.median(a[:, i]):.1f} | {a[:, i].max():.1f} |"
+              for i, name in enumerate(names)]
+    total = a[:, :3].sum(axis=1)
+    lines += [f"| **map, total** | {np.median(total):.1f} | {total.max():.1f} |", "",
+              f"({len(a)} frames timed after the first; {np.mean(a[:, 3]):.1f} fitted objects "
+              f"and {np.mean(a[:, 4]):.1f} obstacle clusters per frame; final map "
+              f"{len(scene.objects)} objects, {len(scene.obstacles)} obstacles, "
+              f"{builder.voxels.n_voxels} voxels of {builder.cfg.voxel.voxel_m * 100:.0f} cm)"]
+    return "\n".join(lines)
+
+
 BENCHMARKS = {
     "Synthetic recording generation (640x480, both views + ground truth, "
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
@@ -184,6 +228,7 @@ BENCHMARKS = {
     "Stage 3, min-cut refinement: mask IoU against the truth (same run)": bench_mincut,
     "Stages 3-4 per object inside `orbitsight run` (sensor depth, degraded oracle)":
         bench_pipeline,
+    "Stage 5, the map: cost per frame (640x480 sensor depth, degraded oracle)": bench_map,
 }
 
 

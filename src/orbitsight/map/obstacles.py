@@ -225,7 +225,17 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
 def _upsample(grid_mask: np.ndarray, s: int) -> np.ndarray:
     """A mask set on the stride-s grid, each grid pixel filling its s x s block."""
     h, w = grid_mask.shape
-    return np.kron(grid_mask[::s, ::s], np.ones((s, s), bool))[:h, :w]
+    out = np.zeros((h, w), bool)
+    gy, gx = np.nonzero(grid_mask[::s, ::s])
+    if not len(gy):
+        return out
+    y0, x0 = gy.min(), gx.min()
+    block = np.zeros((gy.max() - y0 + 1, gx.max() - x0 + 1), bool)
+    block[gy - y0, gx - x0] = True
+    big = block.repeat(s, axis=0).repeat(s, axis=1)
+    Y0, X0 = y0 * s, x0 * s
+    out[Y0:Y0 + big.shape[0], X0:X0 + big.shape[1]] = big[:h - Y0, :w - X0]
+    return out
 
 
 def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
@@ -319,14 +329,21 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     is smaller than the mask, and its depth lies within the target's depth span
     where they touch: stereo's spill past a silhouette, or a mask that fell short.
     An occluder in front, or something behind, is not a fringe."""
-    near = _dilate(mask, cfg.touch_px)
-    finite = np.isfinite(zimg)
-    for k, m in enumerate(target_masks):
-        if not confident[k] or n_cluster >= m.sum():
+    pad = 4 * cfg.touch_px + 2
+    for k, m_full in enumerate(target_masks):
+        if not confident[k] or n_cluster >= m_full.sum():
             continue
+        # everything below runs on the window around the cluster and the target
+        rows = np.flatnonzero(mask.any(axis=1) | m_full.any(axis=1))
+        cols = np.flatnonzero(mask.any(axis=0) | m_full.any(axis=0))
+        win = (slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
+               slice(max(cols[0] - pad, 0), cols[-1] + pad + 1))
+        m, z, cl = m_full[win], zimg[win], mask[win]
+        near = _dilate(cl, cfg.touch_px)
+        finite = np.isfinite(z)
         if (m & finite).any() and not (near & m).any():
             with np.errstate(invalid="ignore"):
-                front = finite & (zimg < np.percentile(zimg[m & finite], 10)
+                front = finite & (z < np.percentile(z[m & finite], 10)
                                   - cfg.occlusion_margin_m)
             n, comp = cv2.connectedComponents(front.astype(np.uint8), connectivity=8)
             touching = np.unique(comp[_dilate(m, cfg.touch_px) & front])
@@ -336,12 +353,14 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             continue
         # the target's depth where they touch; stereo often has none right at a
         # silhouette, so look a little farther in, then anywhere on the target
-        for region in (near & m, _dilate(mask, 4 * cfg.touch_px) & m, m):
-            if (region & finite).any():
-                z_lo, z_hi = np.percentile(zimg[region & finite], [10, 90])
-                break
-        else:
+        r = near & m & finite
+        if not r.any():
+            r = _dilate(cl, 4 * cfg.touch_px) & m & finite
+        if not r.any():
+            r = m & finite
+        if not r.any():
             return k
+        z_lo, z_hi = np.percentile(z[r], [10, 90])
         if z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
             return k
     return None

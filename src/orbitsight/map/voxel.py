@@ -33,8 +33,9 @@ class VoxelConfig:
 
     voxel_m: float = 0.03
     """Voxel edge, metres."""
-    pixel_step: int = 8
-    """One ray per this many pixels in each image direction."""
+    pixel_step: int = 10
+    """One ray per this many pixels in each image direction (64 x 48 rays at 640x480:
+    at 3 m neighbouring rays are 6 cm apart, two voxels)."""
     max_range_m: float = 3.5
     """Depths beyond this are not integrated."""
     min_range_m: float = 0.1
@@ -104,14 +105,17 @@ class VoxelMap:
         P, rng, nh = P[ok], rng[ok], nh[ok]
         if not len(P):
             return 0
-        steps = np.arange(0.5, np.ceil(rng.max() / c.voxel_m), 1.0) * c.voxel_m
+        steps = (np.arange(0.5, np.ceil(rng.max() / c.voxel_m), 1.0) * c.voxel_m
+                 ).astype(np.float32)
         free = steps[None, :] < (rng[:, None] - c.voxel_m)
-        dirs = P / rng[:, None]
-        samples = (dirs[:, None, :] * steps[None, :, None])[free]
-        origin = np.asarray(T_world_cam)[:3, 3]
-        free_keys = np.unique(self._keys_of(transform_points(T_world_cam, samples)
-                                            if len(samples) else origin[None]))
-        hit_keys = np.unique(self._keys_of(transform_points(T_world_cam, P[~nh])))
+        T = np.asarray(T_world_cam, np.float64)
+        # samples in voxel units straight in the world: origin + t * (R d) / voxel
+        dirs = ((P / rng[:, None]) @ T[:3, :3].T / c.voxel_m).astype(np.float32)
+        o = (T[:3, 3] / c.voxel_m).astype(np.float32)
+        ray, step = np.nonzero(free)
+        ijk = np.floor(o + dirs[ray] * steps[step][:, None])
+        free_keys = np.unique(pack_keys(ijk)) if len(ijk) else np.zeros(0, np.int64)
+        hit_keys = np.unique(self._keys_of(transform_points(T, P[~nh])))
         free_keys = np.setdiff1d(free_keys, hit_keys, assume_unique=True)
         self._add(free_keys, c.miss)
         self._add(hit_keys, c.hit)

@@ -1,0 +1,80 @@
+"""The map end to end: a tiny generated recording through `run_recording`, the scene
+files, the map evaluation and `orbitsight eval`'s map table."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from orbitsight.cli import main
+from orbitsight.detect.oracle import OracleDetector
+from orbitsight.errors import OrbitsightError
+from orbitsight.io.results import read_frames_jsonl
+from orbitsight.map.evaluate import evaluate_map, format_map_report
+from orbitsight.pipeline import PipelineConfig, run_recording
+from orbitsight.synth.generate import GenerateOptions, generate
+
+SCENE = {"n_targets": (2, 2), "n_obstacles": (1, 1), "p_occluder": 0.0}
+
+
+@pytest.fixture(scope="module")
+def mapped(tmp_path_factory):
+    root = tmp_path_factory.mktemp("map")
+    rec = generate(root / "rec", GenerateOptions(frames=3, seed=5, depth=True,
+                                                 image_size=(320, 240), progress=False,
+                                                 scene_overrides=SCENE))[0]
+    out = run_recording(rec, root / "res", OracleDetector(rec), progress=False, lod=1)
+    return rec, out
+
+
+def test_run_writes_the_map_beside_the_per_frame_files(mapped):
+    _, out = mapped
+    for name in ("detections.json", "frames.jsonl", "scene.json", "scene.glb"):
+        assert (out / name).is_file(), name
+    frames = read_frames_jsonl(out / "frames.jsonl")
+    assert all(set(f["timing_ms"]) == {"depth", "network", "refine", "fit", "map"}
+               for f in frames)
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["frame_of_reference"] == "world" and scene["frames_processed"] == 3
+    assert scene["lod"] == 1
+    (obj,) = scene["objects"]
+    assert obj["class"] == "handrail" and obj["observations"] == 3
+    assert len(scene["obstacles"]) >= 1
+    ids = [o["id"] for o in scene["objects"] + scene["obstacles"]]
+    assert len(ids) == len(set(ids))
+
+
+def test_map_evaluation_finds_the_target_and_the_obstacle(mapped):
+    rec, out = mapped
+    r = evaluate_map(rec, out)
+    assert r["mappable_targets"] == 1 and r["one_to_one"] == 1 and r["duplicates"] == 0
+    (t,) = r["targets"]
+    assert t["trans_m"] < 0.03 and t["rot_deg"] < 3
+    assert r["obstacles_found_fraction"] == 1.0 and r["targets_as_obstacles"] == []
+    text = format_map_report(r)
+    assert "exactly one map object | 1/1 (100 %)" in text
+    assert "workspace obstacles found | 1/1" in text
+
+
+def test_eval_command_prints_and_writes_the_map_table(mapped, tmp_path, capsys):
+    rec, out = mapped
+    md = tmp_path / "bench.md"
+    assert main(["eval", str(rec), str(out), "--md", str(md), "--label", "t"]) == 0
+    printed = capsys.readouterr().out
+    assert "map: 3 frames" in printed and "mask AP" in printed
+    text = md.read_text()
+    assert "<!-- map-t:start -->" in text and "<!-- eval-t:start -->" in text
+
+
+def test_no_map_writes_no_scene_and_a_bad_lod_is_refused(mapped, tmp_path):
+    rec, _ = mapped
+    out = run_recording(rec, tmp_path / "nomap", OracleDetector(rec),
+                        replace(PipelineConfig(), map=None), frames=[0], progress=False)
+    assert not (out / "scene.json").exists()
+    assert "map" not in read_frames_jsonl(out / "frames.jsonl")[0]["timing_ms"]
+    with pytest.raises(OrbitsightError, match="lod must be 0, 1 or 2"):
+        run_recording(rec, tmp_path / "bad", OracleDetector(rec), lod=3, progress=False)
+    with pytest.raises(OrbitsightError, match="scene.json: no such file"):
+        evaluate_map(rec, out)
