@@ -179,7 +179,7 @@ def bench_pipeline(frames: int = 20) -> str:
 def bench_map(frames: int = 20) -> str:
     """Stage 5 cost per frame: fusion (association and filtering), the residual layer's
     obstacles, the voxel map, on a fresh generated RGB-D recording with hull, targets and
-    obstacles (seed 91011), degraded oracle detections."""
+    obstacles (seed 91009), degraded oracle detections."""
     import numpy as np
 
     from orbitsight.detect.oracle import DEGRADED, OracleDetector
@@ -191,8 +191,8 @@ def bench_map(frames: int = 20) -> str:
     n = min(frames, 12)
     tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
     try:
-        path = generate_recording(tmp / "rec", 91011, GenerateOptions(
-            frames=n, seed=91011, depth=True, progress=False))
+        path = generate_recording(tmp / "rec", 91009, GenerateOptions(
+            frames=n, seed=91009, depth=True, progress=False))
         rec, det = Recording(path), OracleDetector(path, DEGRADED)
         builder = MapBuilder(rec.rig.K_left, rec.rig.dist_left)
         rows = []

@@ -24,6 +24,7 @@ seeded with the cluster's pixels) and the sign is recorded.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -137,13 +138,25 @@ def explained_by_models(points_world: np.ndarray, models: list[MapObject],
     """(N,) bool: (N, 3) world points within ``margin_m`` of a model's lod-2 surface."""
     out = np.zeros(len(points_world), bool)
     for m in models:
-        model = get_template(m.class_name).instantiate(m.params, lod=2)
+        model = _model(m.class_name, tuple(sorted(m.params.items())))
         lo, hi = model.bounds
-        p_obj = transform_points(invert_transform(m.T_world_obj), points_world)
+        # a cheap sphere test in the world first: most points are far from any model
+        c = m.T_world_obj[:3, :3] @ ((lo + hi) / 2) + m.T_world_obj[:3, 3]
+        r = 0.5 * float(np.linalg.norm(hi - lo)) + margin_m
+        idx = np.flatnonzero(np.sum((points_world - c) ** 2, axis=1) < r * r)
+        if not len(idx):
+            continue
+        p_obj = transform_points(invert_transform(m.T_world_obj), points_world[idx])
         near = np.all((p_obj > lo - margin_m) & (p_obj < hi + margin_m), axis=1)
         if near.any():
-            out[np.flatnonzero(near)[model.sdf(p_obj[near]) < margin_m]] = True
+            out[idx[near][model.sdf(p_obj[near]) < margin_m]] = True
     return out
+
+
+@lru_cache(maxsize=64)
+def _model(class_name: str, params: tuple):
+    """The class's lod-2 model at these parameters (cached: map objects change slowly)."""
+    return get_template(class_name).instantiate(dict(params), lod=2)
 
 
 def find_planes(points: np.ndarray, range_m: float,
@@ -330,6 +343,7 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     where they touch: stereo's spill past a silhouette, or a mask that fell short.
     An occluder in front, or something behind, is not a fringe."""
     pad = 4 * cfg.touch_px + 2
+    near_full = _dilate(mask, cfg.touch_px)
     for k, m_full in enumerate(target_masks):
         if not confident[k] or n_cluster >= m_full.sum():
             continue
@@ -338,8 +352,7 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         cols = np.flatnonzero(mask.any(axis=0) | m_full.any(axis=0))
         win = (slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
                slice(max(cols[0] - pad, 0), cols[-1] + pad + 1))
-        m, z, cl = m_full[win], zimg[win], mask[win]
-        near = _dilate(cl, cfg.touch_px)
+        m, z, cl, near = m_full[win], zimg[win], mask[win], near_full[win]
         finite = np.isfinite(z)
         if (m & finite).any() and not (near & m).any():
             with np.errstate(invalid="ignore"):
