@@ -78,3 +78,17 @@ def test_no_map_writes_no_scene_and_a_bad_lod_is_refused(mapped, tmp_path):
         run_recording(rec, tmp_path / "bad", OracleDetector(rec), lod=3, progress=False)
     with pytest.raises(OrbitsightError, match="scene.json: no such file"):
         evaluate_map(rec, out)
+
+
+def test_a_malformed_scene_is_named(mapped, tmp_path):
+    rec, out = mapped
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name in ("frames.jsonl", "detections.json"):
+        (bad / name).write_bytes((out / name).read_bytes())
+    (bad / "scene.json").write_text('{"objects": {}, "obstacles": []}')
+    with pytest.raises(OrbitsightError, match=r"scene.json: 'objects' must be a list"):
+        evaluate_map(rec, bad)
+    (bad / "scene.json").write_text("{not json")
+    with pytest.raises(OrbitsightError, match="scene.json: not valid JSON"):
+        evaluate_map(rec, bad)

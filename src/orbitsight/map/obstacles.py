@@ -231,6 +231,9 @@ def hidden_targets(depth: DepthFrame, T_world_cam: np.ndarray, K: np.ndarray, di
 def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
     if r <= 0:
         return mask
+    if r > 3:  # a distance transform costs the same for any radius; dilate does not
+        far = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+        return far <= r
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
 
