@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench eval clean
+.PHONY: setup demo test lint bench eval eval-net train clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
@@ -38,3 +38,24 @@ eval: $(STAMP)
 	$(PY) -m orbitsight generate --out $(OUT)/eval/rec-rgbd --frames $(EVAL_FRAMES) --seed $(EVAL_SEED) --depth --workers 2 --overwrite --quiet
 	$(PY) -m orbitsight run $(OUT)/eval/rec-rgbd --out $(OUT)/eval/res-rgbd --detector oracle --degrade --quiet
 	$(PY) -m orbitsight eval $(OUT)/eval/rec-rgbd $(OUT)/eval/res-rgbd --md docs/benchmarks.md --label oracle-rgbd
+
+# The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
+# validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export
+# into the package (FP32 ONNX, bare PyTorch weights, INT8 calibrated on the validation
+# frames).  About 80 minutes of 2 CPU cores; see src/orbitsight/net/weights/MODEL_CARD.md.
+TRAIN_DIR ?= $(OUT)/train
+WEIGHTS := src/orbitsight/net/weights/orbitsight_yolact_kp
+train: $(STAMP)
+	$(PY) -m orbitsight generate --out $(TRAIN_DIR)/data --frames 8 --scenes 165 --seed 20000 --workers 2
+	$(PY) -m orbitsight generate --out $(TRAIN_DIR)/val --frames 8 --scenes 5 --seed 30000 --workers 2
+	$(PY) -m orbitsight train --data $(TRAIN_DIR)/data --val $(TRAIN_DIR)/val --val-frames 40 --out $(TRAIN_DIR)/run --epochs 16 --batch 8 --seed 0 --threads 1
+	$(PY) -m orbitsight export $(TRAIN_DIR)/run/best.pt --out $(WEIGHTS).onnx --pt $(WEIGHTS).pt --int8 $(WEIGHTS)_int8.onnx --calib $(TRAIN_DIR)/val
+
+# The network on held-out scenes (10 scenes x 10 frames, seed 95001, never used in
+# training), through the whole pipeline with stereo depth; per-class table into
+# docs/benchmarks.md.
+NET_EVAL_SEED ?= 95001
+eval-net: $(STAMP)
+	$(PY) -m orbitsight generate --out $(OUT)/eval-net/rec --frames 10 --scenes 10 --seed $(NET_EVAL_SEED) --workers 2 --overwrite --quiet
+	$(PY) -m orbitsight run $(OUT)/eval-net/rec --out $(OUT)/eval-net/res --quiet
+	$(PY) -m orbitsight eval $(OUT)/eval-net/rec $(OUT)/eval-net/res --md docs/benchmarks.md --label network-stereo

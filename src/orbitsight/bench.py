@@ -220,6 +220,12 @@ def bench_map(frames: int = 20) -> str:
     return "\n".join(lines)
 
 
+def _bench_network(frames: int = 40) -> str:
+    from orbitsight.net.bench import bench_network
+
+    return bench_network(frames)
+
+
 BENCHMARKS = {
     "Synthetic recording generation (640x480, both views + ground truth, "
     "including scene set-up, PNG writing and the COCO file)": bench_generation,
@@ -229,6 +235,8 @@ BENCHMARKS = {
     "Stages 3-4 per object inside `orbitsight run` (sensor depth, degraded oracle)":
         bench_pipeline,
     "Stage 5, the map: cost per frame (640x480 sensor depth, degraded oracle)": bench_map,
+    "Stage 2, the network: PyTorch eager, ONNX Runtime FP32 and INT8 (same frames)":
+        _bench_network,
 }
 
 

@@ -90,6 +90,7 @@ def _run_sheet(a) -> int:
 def _run_demo(a) -> int:
     from orbitsight.detect.oracle import DEGRADED, OracleDetector
     from orbitsight.eval.report import evaluate, format_report
+    from orbitsight.net.runtime import DEFAULT_MODEL, NetworkDetector
     from orbitsight.pipeline import run_recording
     from orbitsight.synth.generate import GenerateOptions, generate
     from orbitsight.viz import contact_sheet, estimates_sheet
@@ -99,9 +100,14 @@ def _run_demo(a) -> int:
     print("1/4 generating a synthetic stereo recording with ground truth", flush=True)
     generate(rec, GenerateOptions(frames=a.frames, seed=a.seed, workers=2, overwrite=True))
     sheet = contact_sheet(rec, out / "contact_sheet.png", n=6)
-    print("2/4 running the pipeline (stereo depth, oracle detections with network-like "
-          "noise, min-cut, fitting)", flush=True)
-    res = run_recording(rec, out / "results", OracleDetector(rec, DEGRADED))
+    use_net = not a.oracle and DEFAULT_MODEL.is_file()
+    if use_net:
+        detector, what = NetworkDetector(), "the shipped network"
+    else:
+        detector, what = OracleDetector(rec, DEGRADED), "oracle detections with network-like noise"
+    print(f"2/4 running the pipeline (stereo depth, {what}, min-cut, fitting, the map)",
+          flush=True)
+    res = run_recording(rec, out / "results", detector)
     print("3/4 scoring against the ground truth", flush=True)
     table = format_report(evaluate(rec, res))
     (out / "eval.md").write_text(table + "\n")
@@ -111,6 +117,8 @@ def _run_demo(a) -> int:
     print(f"\nrecording:      {rec}")
     print(f"ground truth:   {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
     print(f"results:        {res}  (detections.json, frames.jsonl)")
+    if (res / "scene.json").is_file():
+        print(f"3-D map:        {res}  (scene.json, scene.glb, planning_scene.yaml, scene.scene)")
     print(f"contact sheet:  {sheet}")
     print(f"fitted models:  {fitted}")
     print(f"scores:         {out / 'eval.md'}")
@@ -135,15 +143,15 @@ def _run_depth(a) -> int:
     return 0
 
 
-def _detector(a):
+def _detector(a, recording: Path):
     from orbitsight.io.recording import Recording
 
-    Recording(a.recording)  # a missing or malformed recording is named first
+    Recording(recording)  # a missing or malformed recording is named first
     if a.detector == "oracle":
         from orbitsight.detect.oracle import DEGRADED, OracleConfig, OracleDetector
 
         cfg = DEGRADED if a.degrade else OracleConfig()
-        return OracleDetector(a.recording, cfg)
+        return OracleDetector(recording, cfg)
     from orbitsight.net.runtime import NetworkDetector
 
     return NetworkDetector(a.model)
@@ -160,9 +168,17 @@ def _run_run(a) -> int:
 
     map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
     cfg = PipelineConfig(fit=FitConfig(cloud_only=a.cloud_fit), map=map_cfg)
-    out = run_recording(a.recording, a.out, _detector(a), cfg, frames=_frames_arg(a),
-                        progress=not a.quiet, lod=a.lod)
-    print(out)
+    pairs = [(a.recording, a.out)]
+    if not (a.recording / "rig.json").is_file() and any(a.recording.glob("scene_*/rig.json")):
+        from orbitsight.eval.report import scene_pairs  # a folder of scenes: one run each
+
+        pairs = scene_pairs(a.recording, a.out)
+    detector = None
+    for rec, out in pairs:
+        if detector is None or a.detector == "oracle":  # the network loads once
+            detector = _detector(a, rec)
+        print(run_recording(rec, out, detector, cfg, frames=_frames_arg(a),
+                            progress=not a.quiet, lod=a.lod))
     return 0
 
 
@@ -210,7 +226,7 @@ def _run_train(a) -> int:
     cfg = TrainConfig(data=[str(d) for d in a.data], out=str(a.out),
                       val=str(a.val) if a.val else None, val_frames=a.val_frames,
                       epochs=a.epochs, batch=a.batch, lr=a.lr, seed=a.seed, workers=a.workers,
-                      resume=not a.no_resume, max_steps=a.max_steps)
+                      resume=not a.no_resume, max_steps=a.max_steps, threads=a.threads)
     print(train(cfg, progress=not a.quiet))
     return 0
 
@@ -220,7 +236,9 @@ def _run_export(a) -> int:
         _need_torch("orbitsight export")
         from orbitsight.net.export import export_onnx
 
-        print(export_onnx(a.checkpoint, a.out))
+        if a.checkpoint is None:
+            raise OrbitsightError("export: give the checkpoint to export (best.pt)")
+        print(export_onnx(a.checkpoint, a.out, torch_out=a.pt))
     if a.int8 is not None:
         from orbitsight.net.export import quantize_int8
 
@@ -242,13 +260,18 @@ def _add_net(sub) -> None:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1, help="data-loading processes")
+    p.add_argument("--workers", type=int, default=0,
+                   help="data-loading processes (default 0: in the training process)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="PyTorch CPU threads (default: PyTorch's choice)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N steps (smoke)")
     p.add_argument("--no-resume", action="store_true", help="ignore OUT/last.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("export", help="a training checkpoint to ONNX (and INT8)")
     p.add_argument("checkpoint", type=Path, nargs="?", help="best.pt or last.pt of a run")
     p.add_argument("--out", type=Path, required=True, help="FP32 ONNX file to write")
+    p.add_argument("--pt", type=Path, default=None,
+                   help="also write the bare PyTorch weights (for the eager benchmark)")
     p.add_argument("--int8", type=Path, default=None, help="also write a static INT8 model")
     p.add_argument("--int8-from", type=Path, default=None,
                    help="quantise this existing FP32 ONNX instead of exporting")
@@ -277,6 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--seed", type=int, default=2026)
+    p.add_argument("--oracle", action="store_true",
+                   help="degraded ground truth instead of the network as the detector")
     p = sub.add_parser("templates", help="validate template files (default: the catalog)")
     p.add_argument("files", nargs="*", type=Path, help="template JSON files to check")
     p = sub.add_parser("depth", help="stereo depth of a recording, written as an RGB-D recording")

@@ -78,10 +78,8 @@ def _object_errors(obj: dict, gt_t: dict, points: np.ndarray | None) -> dict:
     return row
 
 
-def evaluate(recording: str | Path, results: str | Path,
-             distance_range: tuple[float, float] = DISTANCE_RANGE_M) -> dict:
-    """Score a results folder; returns the numbers behind the table (JSON-ready)."""
-    rec, res = Path(recording), Path(results)
+def _score_recording(rec: Path, res: Path, offset: int) -> dict:
+    """The per-frame part of evaluate for one recording; image ids shifted by ``offset``."""
     gt = _load(rec / "gt" / "coco.json")
     dets = _load(res / "detections.json")
     frames = _load(res / "frames.jsonl")
@@ -91,7 +89,7 @@ def evaluate(recording: str | Path, results: str | Path,
     for d in dets:
         by_frame[d["image_id"]].append(d)
 
-    rows, skipped, unmatched = [], Counter(), 0
+    rows, skipped, unmatched, obstacle_frames = [], Counter(), 0, 0
     for fr in frames:
         f = fr["frame"]
         gt_frame = _load(rec / "gt" / "frames" / frame_name(f).replace(".png", ".json"))
@@ -100,6 +98,7 @@ def evaluate(recording: str | Path, results: str | Path,
         targets = [t for t in gt_frame["targets"] if t["area"] > 0]
         m = match_frame(fdets, targets)
         det_to_gt = {p: targets[g] for p, g in m.pairs}
+        obstacle_frames += _obstacle_as_target(fdets, det_to_gt, gt_frame)
         pts_file = res / "points" / frame_name(f).replace(".png", ".npz")
         pts = np.load(pts_file) if pts_file.is_file() else {}
         for s in fr.get("skipped", []):
@@ -111,20 +110,75 @@ def evaluate(recording: str | Path, results: str | Path,
                 continue
             key = f"det_{obj['detection']}"
             rows.append(_object_errors(obj, gt_t, pts[key] if key in pts else None))
+    if offset:
+        gt_sub = {**gt_sub,
+                  "images": [{**i, "id": i["id"] + offset} for i in gt_sub["images"]],
+                  "annotations": [{**a, "id": a["id"] + offset, "image_id": a["image_id"] + offset}
+                                  for a in gt_sub["annotations"]]}
+        dets = [{**d, "image_id": d["image_id"] + offset} for d in dets]
+    return {"gt": gt_sub, "dets": dets, "rows": rows, "skipped": skipped,
+            "unmatched": unmatched, "obstacle_frames": obstacle_frames, "frames": len(frames)}
 
+
+#: Image ids of the i-th scene are shifted by i * SCENE_ID_STRIDE when scenes are pooled.
+SCENE_ID_STRIDE = 1_000_000
+
+
+def scene_pairs(recording: Path, results: Path) -> list[tuple[Path, Path]]:
+    """(recording, results) pairs: the pair itself, or one per scene_* recording."""
+    if (recording / "rig.json").is_file():
+        return [(recording, results)]
+    scenes = sorted(p for p in recording.glob("scene_*") if (p / "rig.json").is_file())
+    if not scenes:
+        raise OrbitsightError(f"{recording}: no recording (rig.json) here or in scene_*/")
+    return [(s, results / s.name) for s in scenes]
+
+
+def evaluate(recording: str | Path, results: str | Path,
+             distance_range: tuple[float, float] = DISTANCE_RANGE_M) -> dict:
+    """Score a results folder; returns the numbers behind the table (JSON-ready).
+
+    A folder of scene_* recordings is scored as one pool, its results read from
+    the same scene_* names under ``results`` (as `orbitsight run` writes them)."""
+    parts = [_score_recording(r, o, i * SCENE_ID_STRIDE)
+             for i, (r, o) in enumerate(scene_pairs(Path(recording), Path(results)))]
+    gt = {**parts[0]["gt"], "images": [x for p in parts for x in p["gt"]["images"]],
+          "annotations": [x for p in parts for x in p["gt"]["annotations"]]}
+    dets = [d for p in parts for d in p["dets"]]
+    rows = [r for p in parts for r in p["rows"]]
     lo, hi = distance_range
     in_band = [r for r in rows if lo <= r["distance_m"] <= hi]
     return {
-        "frames": len(frames),
-        "mask_ap": coco_ap(gt_sub, dets, "segm"),
-        "keypoint_ap": coco_ap(gt_sub, dets, "keypoints"),
+        "frames": sum(p["frames"] for p in parts),
+        "scenes": len(parts),
+        "mask_ap": coco_ap(gt, dets, "segm"),
+        "keypoint_ap": coco_ap(gt, dets, "keypoints"),
         "objects": rows,
         "summary_all": summarise(rows),
         "summary_band": summarise(in_band),
         "distance_range_m": list(distance_range),
-        "skipped": dict(skipped),
-        "unmatched_estimates": unmatched,
+        "skipped": dict(sum((p["skipped"] for p in parts), Counter())),
+        "unmatched_estimates": sum(p["unmatched"] for p in parts),
+        "obstacle_as_target_frames": sum(p["obstacle_frames"] for p in parts),
     }
+
+
+#: A detection matched to no target is "an obstacle reported as a target" when
+#: more than this fraction of its mask lies on ground-truth obstacle pixels.
+OBSTACLE_OVERLAP = 0.5
+
+
+def _obstacle_as_target(dets: list[dict], matched: dict, gt_frame: dict) -> bool:
+    """Whether any unmatched detection of the frame lies mostly on an obstacle."""
+    loose = [d for i, d in enumerate(dets) if i not in matched]
+    if not loose or not gt_frame.get("obstacles"):
+        return False
+    obstacle = np.zeros_like(loose[0]["mask"])
+    for o in gt_frame["obstacles"]:
+        if o.get("area", 1) > 0:
+            obstacle |= decode_mask(o["segmentation"])
+    return any((d["mask"] & obstacle).sum() > OBSTACLE_OVERLAP * max(d["mask"].sum(), 1)
+               for d in loose)
 
 
 METRICS = ("rot_deg", "trans_pct", "param_pct", "adds_m", "chamfer_model_m",
@@ -152,7 +206,8 @@ def _fmt(v: float, scale: float = 1.0, digits: int = 2) -> str:
 
 def format_report(report: dict) -> str:
     """The markdown tables `orbitsight eval` prints."""
-    lines = [f"frames scored: {report['frames']}", "",
+    scenes = f" in {report['scenes']} scenes" if report.get("scenes", 1) > 1 else ""
+    lines = [f"frames scored: {report['frames']}{scenes}", "",
              "| class | mask AP | mask AP50 | keypoint AP | GT instances |",
              "| --- | ---: | ---: | ---: | ---: |"]
     seg, kp = report["mask_ap"], report["keypoint_ap"]
@@ -177,6 +232,9 @@ def format_report(report: dict) -> str:
             f"{_fmt(s['chamfer_model_m'], 1e3, 1)} | {_fmt(s['chamfer_direct_m'], 1e3, 1)} | "
             f"{_fmt(s['chamfer_obb_m'], 1e3, 1)} |")
     n_all = report["summary_all"].get("all", {}).get("n", 0)
+    n_obs = report.get("obstacle_as_target_frames", 0)
+    lines += ["", f"frames with an obstacle reported as a target: {n_obs} of "
+              f"{report['frames']} ({100 * n_obs / max(report['frames'], 1):.1f} %)"]
     lines += ["", f"objects with an estimate: {n_all} (all distances); "
               f"estimates without a matching target: {report['unmatched_estimates']}"]
     if report["skipped"]:

@@ -96,6 +96,9 @@ class DecodeConfig:
     """At most this many detections per image."""
     mask_threshold: float = 0.5
     """Mask probability threshold."""
+    keypoint_threshold: float = 0.05
+    """Keypoints whose peak probability is below this are reported with p = 0
+    (formats.md: "0 where it predicts none")."""
     keypoint_gate_px: int = 2
     """The instance mask is dilated by this many map pixels before it gates the
     class's keypoint maps (keypoints sit on the silhouette's edge)."""

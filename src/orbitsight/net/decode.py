@@ -154,6 +154,7 @@ def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
             gate = cv2.dilate(gate.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
         off = net.keypoint_offset(c + 1)
         kps = decode_keypoints(kp_maps[off: off + net.keypoint_counts[c]], gate, img_per_map)
+        kps[kps[:, 2] < cfg.keypoint_threshold, 2] = 0.0
         dets.append(RawDetection(c + 1, float(cand_score[i]), box_img.astype(np.float64),
                                  mask, kps))
     return dets

@@ -42,12 +42,18 @@ def load_checkpoint(path: str | Path):
     return model.eval(), net, state
 
 
-def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
-    """Write the FP32 ONNX model of ``checkpoint`` to ``out`` (atomically)."""
+def export_onnx(checkpoint: str | Path, out: str | Path, torch_out: str | Path | None = None
+                ) -> Path:
+    """Write the FP32 ONNX model of ``checkpoint`` to ``out`` (atomically), and with
+    ``torch_out`` the weights alone (no optimiser state) for the PyTorch path."""
     import onnx
     import torch
 
     model, net, state = load_checkpoint(checkpoint)
+    if torch_out is not None:
+        with atomic_path(Path(torch_out)) as tmp:
+            torch.save({"model": model.state_dict(), "net": net.to_dict(),
+                        "step": state.get("step"), "history": state.get("history", [])}, tmp)
     w, h = net.input_size
     x = torch.zeros(1, 3, h, w)
     out = Path(out)

@@ -45,12 +45,16 @@ class TrainConfig:
     weight_decay: float = 5e-4
     warmup_steps: int = 300
     seed: int = 0
-    workers: int = 1
-    """DataLoader worker processes preparing samples."""
+    workers: int = 0
+    """DataLoader worker processes preparing samples (0: in the training process,
+    best on a 2-core machine where a worker only competes with the trainer)."""
     ckpt_every: int = 200
     """Steps between checkpoints (and at every epoch's end)."""
     resume: bool = True
     """Continue from out/last.pt when it exists."""
+    threads: int = 0
+    """CPU threads for PyTorch (0: its default). On a shared machine 1 thread is
+    steadier: a two-thread step waits for whichever thread was preempted."""
     max_steps: int | None = None
     """Stop after this many steps (smoke tests); the schedule still spans all epochs."""
     net: NetConfig = field(default_factory=NetConfig)
@@ -69,6 +73,15 @@ class _Samples:
             self.frames = CachedFrames(self.dir)
         epoch, index = key
         return make_sample(self.frames, index, self.net, self.aug, self.seed, epoch)
+
+
+def _worker_init(_: int) -> None:
+    # one thread per data worker: spinning BLAS/OpenCV pools starve the trainer on few cores
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
 
 
 def _order(n: int, seed: int, epoch: int, rank: int, world: int) -> np.ndarray:
@@ -101,6 +114,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     cuda = torch.cuda.is_available()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     if world > 1:
         dist.init_process_group("nccl" if cuda else "gloo")
     device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}" if cuda else "cpu")
@@ -164,6 +179,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> Path:
         loader = DataLoader(keys, batch_size=cfg.batch, shuffle=False,
                             num_workers=cfg.workers, collate_fn=lambda ks: collate(
                                 [samples[k] for k in ks]),
+                            worker_init_fn=_worker_init if cfg.workers else None,
                             persistent_workers=False)
         model.train()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="step",
