@@ -4,8 +4,8 @@ One RaycastingScene holds every object at its pose at the frame's time (reused
 by the next frame while nothing moves; see ``_cached_scene``).  Each
 view casts one ray per pixel centre (``camera.pixel_rays``, so distortion is in
 the rays and the images are the distorted images), shades the hits, casts
-shadow rays towards the sun, and adds the sky.  Frames are independent: frame i
-depends only on the scene and i.
+shadow rays towards the sun (on a pixel lattice, refined at edges: ``shadows``),
+and adds the sky.  Frames are independent: frame i depends only on the scene and i.
 """
 
 from __future__ import annotations
@@ -32,14 +32,13 @@ from orbitsight.synth.materials import (
     surface_properties,
 )
 from orbitsight.synth.scene import CameraEffects, Scene, SceneObject, analytic_normals
+from orbitsight.synth.shadows import sun_visible
 
 NTHREADS = int(os.environ.get("ORBITSIGHT_RAY_THREADS", 0)) or (
     len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0)
 """Ray-casting threads: $ORBITSIGHT_RAY_THREADS, else the CPUs this process may use
 (Open3D's own default oversubscribes).  A second thread gains little: set it to 1
 in per-frame worker processes."""
-SHADOW_EPS_M = 1e-3
-"""Shadow-ray start offset along the surface normal (plus 5e-4 per metre of range)."""
 KEYPOINT_EPS_M = 2e-3
 """A keypoint is hidden when a surface lies this far in front of it on its camera ray."""
 
@@ -271,11 +270,8 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
 
     sun = scene.sun_dir_world.astype(np.float32)
     nds = matvec(n_w, sun)
-    lit = (matvec(g, sun) > 0) & (nds > 0)
-    cand = np.nonzero(lit)[0]
-    if len(cand):
-        lit[cand] = _unoccluded(rc, np.take(p_w, cand, axis=0), np.take(g, cand, axis=0),
-                                np.take(th, cand), sun)
+    facing = (matvec(g, sun) > 0) & (nds > 0)
+    lit = sun_visible(rc, hi, facing, gid, th, p_w, g, sun, size, NTHREADS)
     vds = -matvec(dh, sun)
     nde = matvec(n_w, light.earth_dir_world.astype(np.float32))
     img = np.zeros((h * w, 3), np.float32)
@@ -297,17 +293,6 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     ids = np.array([ob.id for ob in objects], np.uint16)
     np.put(inst, hi, np.take(ids, gid))
     return img, depth.reshape(h, w), inst.reshape(h, w)
-
-
-def _unoccluded(rc, p_w, g, t, sun) -> np.ndarray:
-    """(N,) bool: the sun is visible from surface points (N, 3) with face normals g (N, 3)."""
-    off = SHADOW_EPS_M + np.float32(5e-4) * t  # start above the surface, range-scaled
-    rays = np.empty((len(p_w), 6), np.float32)
-    for c in range(3):
-        rays[:, c] = p_w[:, c] + g[:, c] * off
-        rays[:, 3 + c] = sun[c]
-    occ = rc.test_occlusions(o3c.Tensor.from_numpy(rays), nthreads=NTHREADS).numpy()
-    return occ == 0
 
 
 _SRGB_LUT = np.clip(
