@@ -89,7 +89,9 @@ def test_same_seed_same_recording(recording, tmp_path):
     assert (other / "left/000000.png").read_bytes() != (recording / "left/000000.png").read_bytes()
 
 
-def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monkeypatch):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monkeypatch, workers):
+    # With 2 workers this process renders too (its frames fail); the helper's may land.
     out = tmp_path / "rec"
     real = gen._render_one
     calls = []
@@ -102,7 +104,7 @@ def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monk
 
     monkeypatch.setattr(gen, "_render_one", flaky)
     with pytest.raises(KeyboardInterrupt):
-        generate(out, GenerateOptions(seed=11, depth=True, **SMALL))
+        generate(out, GenerateOptions(seed=11, depth=True, workers=workers, **SMALL))
     assert not out.exists()
     assert (tmp_path / ".rec.partial").is_dir()
     monkeypatch.setattr(gen, "_render_one", real)

@@ -15,6 +15,7 @@ import multiprocessing as mp
 import os
 import shutil
 import sys
+import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -124,23 +125,21 @@ def _scene_config(opts: GenerateOptions):
 _W: dict = {}
 
 
-def _init_worker(scene, rig: Rig, root: str, depth: bool) -> None:
-    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
+def _init_worker(scene, rig: Rig, root: str, depth: bool, ray_threads: int = 0,
+                 shared=None) -> None:
+    """Per-process state; ``ray_threads`` (if not 0) sets the renderer's ray threads and
+    ``shared`` is the (next frame, frames done) counter pair of a parallel run."""
+    from orbitsight.synth import render
+
+    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, shared=shared)
+    if ray_threads:
+        render.NTHREADS = ray_threads
 
 
 @contextlib.contextmanager
-def _worker_env(workers: int):
-    """Environment for spawned workers: the cores shared out, no nested BLAS threads.
-
-    Each worker ray-casts with cores // workers threads; oversubscribing two
-    cores with 2 x 2 threads measured slower than 2 x 1.
-    """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    env = {
-        "ORBITSIGHT_RAY_THREADS": str(max(1, (cores or 1) // workers)),
-        "OPENBLAS_NUM_THREADS": "1",
-        "OMP_NUM_THREADS": "1",
-    }
+def _worker_env():
+    """Environment for helper processes: no nested BLAS or OpenMP threads (one core each)."""
+    env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
@@ -151,6 +150,91 @@ def _worker_env(workers: int):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _render_shared(todo: list[int], on_frame=None) -> int:
+    """Render ``todo[i]`` for every i this process draws from the shared counter.
+
+    Draws until the list is used up, so fast and slow processes share the frames out
+    by themselves; returns how many this process rendered.
+    """
+    nxt, done = _W["shared"]
+    n = 0
+    while True:
+        with nxt.get_lock():
+            i = nxt.value
+            nxt.value = i + 1
+        if i >= len(todo):
+            return n
+        _render_one(todo[i])
+        with done.get_lock():
+            done.value += 1
+        n += 1
+        if on_frame is not None:
+            on_frame()
+
+
+def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: list[int],
+                     bar) -> None:
+    """Render ``todo`` in this process and ``opts.workers - 1`` helper processes.
+
+    Helpers take one to two seconds to start (importing Open3D and trimesh), so they
+    are started from a thread while this process renders from the first moment; all
+    draw frames from one shared counter.  They fork from a forkserver that imports the
+    renderer once per Python process, so later recordings (``--scenes``) get them
+    almost for free.  Each process casts rays with cores // workers threads: 2 x 2
+    threads on two cores measured slower than 2 x 1.
+    """
+    from orbitsight.synth import render
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(["orbitsight.synth.generate", "orbitsight.synth.render"])
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    shared = (ctx.Value("q", 0), ctx.Value("q", 0))
+    init = (scene, rig, str(root), opts.depth, max(1, (cores or 1) // opts.workers), shared)
+    helpers: dict = {"jobs": []}
+    shown = [0]
+
+    def start_helpers():
+        try:
+            pool = helpers["pool"] = ctx.Pool(opts.workers - 1, _init_worker, init)
+            helpers["jobs"] = [pool.apply_async(_render_shared, (todo,))
+                               for _ in range(opts.workers - 1)]
+        except BaseException as e:  # re-raised in this process's thread below
+            helpers["error"] = e
+
+    def progress():
+        n = shared[1].value
+        bar.update(n - shown[0])
+        shown[0] = n
+        for job in helpers["jobs"]:
+            if job.ready() and not job.successful():
+                job.get()  # a helper failed: raise its error now
+
+    saved_threads = render.NTHREADS
+    starter = threading.Thread(target=start_helpers, daemon=True)
+    with _worker_env():
+        starter.start()
+        try:
+            _init_worker(*init)
+            _render_shared(todo, progress)
+            starter.join()
+            if "error" in helpers:
+                raise helpers["error"]
+            for job in helpers["jobs"]:
+                while not job.ready():
+                    job.wait(0.2)
+                    progress()
+                job.get()
+            progress()
+        finally:
+            render.NTHREADS = saved_threads
+            starter.join()
+            if "pool" in helpers:
+                helpers["pool"].terminate()
+                helpers["pool"].join()
 
 
 def _render_one(frame: int) -> int:
@@ -210,11 +294,7 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
                 _render_one(f)
                 bar.update()
         else:
-            ctx = mp.get_context("spawn")
-            init_args = (scene, rig, str(partial), opts.depth)
-            with _worker_env(opts.workers), ctx.Pool(opts.workers, _init_worker, init_args) as pool:
-                for _ in pool.imap_unordered(_render_one, todo):
-                    bar.update()
+            _render_parallel(scene, rig, partial, opts, todo, bar)
     finally:
         bar.close()
 
