@@ -56,6 +56,25 @@ def unoccluded(rc, p_w: np.ndarray, g: np.ndarray, t: np.ndarray, sun: np.ndarra
     return occ == 0
 
 
+_LAYOUT: dict[tuple[int, int], tuple] = {}
+
+
+def _padded_layout(size: tuple[int, int]) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
+    """(hp, wp), each pixel's index (H*W,) int64 in the padded image and in its lattice
+    (-1 off the lattice), for images of ``size`` = (W, H); cached.
+
+    Padded images have odd sides 2 m + 1, lattice pixels at even (y, x), and their
+    last lattice row and column in the padding (-1: cells at the border cast).
+    """
+    if size not in _LAYOUT:
+        w, h = size
+        hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
+        y, x = np.divmod(np.arange(w * h), w)
+        lattice = np.where(((y | x) & 1) == 0, (y // 2) * (wp // 2 + 1) + x // 2, -1)
+        _LAYOUT[size] = ((hp, wp), y * wp + x, lattice)
+    return _LAYOUT[size]
+
+
 def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.ndarray,
                 p_w: np.ndarray, g: np.ndarray, sun: np.ndarray, size: tuple[int, int],
                 nthreads: int) -> np.ndarray:
@@ -75,26 +94,24 @@ def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.
         fi = np.flatnonzero(facing)
         out[fi] = cast(fi)
         return out
-    # Images padded to odd sides 2 m + 1: lattice pixels at even (y, x), and the last
-    # lattice row and column lie in the padding (-1: cells at the border cast).
-    w, h = size
-    hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
-    pp = pix + (pix // w) * (wp - w)
+    (hp, wp), pp, lat_index = _padded_layout(size)
+    li = np.take(lat_index, pix)
+    pp = np.take(pp, pix)
     key = np.full(hp * wp, -1, np.int32)  # object index where the pixel faces the sun
-    np.put(key, pp, np.where(facing, gid, -1))
+    np.put(key, pp, np.where(facing, gid.astype(np.int32), np.int32(-1)))
     rng = np.zeros(hp * wp, np.float32)
     np.put(rng, pp, t)
-    hit = np.full(hp * wp, -1, np.int32)
-    np.put(hit, pp, np.arange(len(pix), dtype=np.int32))
-    key, rng, hit = key.reshape(hp, wp), rng.reshape(hp, wp), hit.reshape(hp, wp)
+    key, rng = key.reshape(hp, wp), rng.reshape(hp, wp)
 
     kl, rl = key[::2, ::2], rng[::2, ::2]
-    lat = kl >= 0
-    cls = np.where(lat, 2 * kl, -1)  # object and answer in one key: 2 gid + lit
-    vis = cast(hit[::2, ::2][lat])
-    cls[lat] += vis
+    on = np.flatnonzero(facing & (li >= 0))
+    vis = cast(on)
+    lit_l = np.zeros(kl.size, np.int32)
+    np.put(lit_l, np.take(li, on), vis)
+    lit_l = lit_l.reshape(kl.shape)
+    cls = np.where(kl >= 0, 2 * kl + lit_l, -1)  # object and answer in one key: 2 gid + lit
     known = np.full((hp, wp), -1, np.int8)
-    known[::2, ::2][lat] = vis
+    known[::2, ::2] = np.where(kl >= 0, lit_l, -1)
     # Off-lattice pixels by their corners: (even, odd), (odd, even) and (odd, odd).
     for ys, xs, corners in (
         (slice(0, None, 2), slice(1, None, 2), ((0, 0), (0, 1))),
