@@ -214,7 +214,8 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     gid_all = ans["geometry_ids"].numpy()
     # Hit pixels sorted by object, so each object's pixels are one contiguous slice.
     # (np.take, not fancy indexing: several times faster on (N, 3) rows.)
-    hi = np.nonzero(np.isfinite(t_hit))[0]
+    miss = ~np.isfinite(t_hit)
+    hi = np.flatnonzero(~miss)
     gid = np.take(gid_all, hi)
     # Stable argsort of 8- or 16-bit keys is a radix sort: several times faster.
     order = np.argsort(gid.astype(np.uint8 if len(objects) <= 256 else np.uint16), kind="stable")
@@ -278,20 +279,21 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     rad = shade(diffuse, specular, shin, nds, ndv, vds, nde, lit, light)
     _put_rows(img, hi, np.ascontiguousarray(rad.T))
 
-    free = np.ones(h * w, bool)
-    free[hi] = False
-    mi = np.nonzero(free)[0]
+    # Whole images at once, cheaper than scatters; misses' geometry id is Open3D's
+    # INVALID_ID (2^32 - 1), which mode="clip" sends to the trailing 0.
+    depth = t_hit * d_cam[:, 2]
+    depth[miss] = 0
+    ids = np.array([ob.id for ob in objects] + [0], np.uint16)
+    inst = np.take(ids, gid_all, mode="clip")
+
+    free = miss  # sky pixels; the Earth's are taken out below, then the stars drawn
+    mi = np.flatnonzero(free)
     rad, on_earth = earth_radiance(np.take(d_w, mi, axis=0), scene.sky, scene.sun_dir_world)
     _put_rows(img, mi, rad)
     free[mi[on_earth]] = False
     img = img.reshape(h, w, 3)
     draw_stars(img, free.reshape(h, w), scene.sky, T_world_view[:3, :3], K, dist)
 
-    depth = np.zeros(h * w, np.float32)
-    np.put(depth, hi, th * np.take(d_cam[:, 2], hi))
-    inst = np.zeros(h * w, np.uint16)
-    ids = np.array([ob.id for ob in objects], np.uint16)
-    np.put(inst, hi, np.take(ids, gid))
     return img, depth.reshape(h, w), inst.reshape(h, w)
 
 
