@@ -91,13 +91,15 @@ def test_same_seed_same_recording(recording, tmp_path):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monkeypatch, workers):
-    # With 2 workers this process renders too (its frames fail); the helper's may land.
+    # With 2 workers this process renders too and always draws the first frame (the
+    # helper takes a second to start), so its first frame fails; the helper's may land.
     out = tmp_path / "rec"
     real = gen._render_one
     calls = []
+    fail_at = 2 if workers == 1 else 0
 
     def flaky(frame):
-        if len(calls) == 2:
+        if len(calls) == fail_at:
             raise KeyboardInterrupt
         calls.append(frame)
         return real(frame)
