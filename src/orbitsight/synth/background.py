@@ -7,11 +7,14 @@ disparity and stay fixed between views and frames; they have no depth.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from orbitsight.camera import project
+
+if TYPE_CHECKING:
+    import trimesh
 
 HULL_MATERIALS = ("hull_white", "hull_grey", "hull_beige", "hull_backing", "grey_metal")
 """Materials of a hull mesh, indexed by its ``face_material``."""
@@ -28,6 +31,8 @@ class HullMesh:
 
 
 def _box(size, center) -> trimesh.Trimesh:
+    import trimesh  # only scene sampling builds meshes: render workers never need it
+
     m = trimesh.creation.box(extents=size)
     m.apply_translation(center)
     return m
@@ -80,7 +85,9 @@ def hull_panels(
     face_material = np.concatenate(
         [np.full(len(m.faces), k, np.int16) for m, k in zip(meshes, mats, strict=True)]
     )
-    mesh = trimesh.util.concatenate(meshes)
+    from trimesh.util import concatenate
+
+    mesh = concatenate(meshes)
     return HullMesh(mesh, face_material)
 
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
-import trimesh
 
 from orbitsight.camera import invert_transform, pixel_rays, project, transform_points
 from orbitsight.io.rig import Rig
@@ -33,6 +33,9 @@ from orbitsight.synth.materials import (
 )
 from orbitsight.synth.scene import CameraEffects, Scene, SceneObject, analytic_normals
 from orbitsight.synth.shadows import sun_visible
+
+if TYPE_CHECKING:
+    import trimesh
 
 NTHREADS = int(os.environ.get("ORBITSIGHT_RAY_THREADS", 0)) or (
     len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0)
@@ -79,8 +82,13 @@ class ObstacleState:
     """'cable', 'tool', 'bracket', 'debris' or 'blanket'."""
     T_world_obj: np.ndarray
     """(4, 4) float64 pose at this frame."""
-    mesh: trimesh.Trimesh
-    """Mesh in the object frame."""
+    source: SceneObject
+    """The scene's object (its mesh data)."""
+
+    @property
+    def mesh(self) -> trimesh.Trimesh:
+        """Mesh in the object frame (built on access: rendering needs no trimesh)."""
+        return self.source.mesh()
 
 
 @dataclass(frozen=True)
@@ -394,6 +402,6 @@ def render_frame(scene: Scene, rig: Rig, frame: int) -> FrameRender:
             targets.append(TargetState(ob.id, ob.name, ob.category_id, dict(ob.params), T, T_co,
                                        kc, ki, vis, ob.keypoint_names, ob.mounted))
         elif ob.kind == "obstacle":
-            obstacles.append(ObstacleState(ob.id, ob.name, T, ob.mesh()))
+            obstacles.append(ObstacleState(ob.id, ob.name, T, ob))
     return FrameRender(frame, t, left_rgb, right_rgb, depth_l, inst_l, T_wl, targets, obstacles,
                        depth_r, inst_r)

@@ -12,7 +12,6 @@ from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from orbitsight.synth.background import HULL_MATERIALS, Sky, hull_panels, random_stars
 from orbitsight.synth.materials import MATERIAL_INDEX
@@ -23,6 +22,8 @@ OBSTACLE_IDS = range(101, 200)
 STRUCTURE_ID0 = 201
 
 if TYPE_CHECKING:
+    import trimesh
+
     from orbitsight.synth.sampling import SceneConfig, sample_scene
 
 
@@ -88,6 +89,8 @@ class SceneObject:
 
     def mesh(self) -> trimesh.Trimesh:
         """The mesh in the object frame."""
+        import trimesh  # not at module level: render workers never need it
+
         return trimesh.Trimesh(self.vertices_obj.astype(np.float64), self.faces, process=False)
 
     def model(self):
