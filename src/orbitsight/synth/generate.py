@@ -178,8 +178,8 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
                      bar) -> None:
     """Render ``todo`` in this process and ``opts.workers - 1`` helper processes.
 
-    Helpers take one to two seconds to start (importing Open3D and trimesh), so they
-    are started from a thread while this process renders from the first moment; all
+    Helpers take a second or more to start (importing Open3D), so they are started
+    from a thread while this process renders from the first moment; all
     draw frames from one shared counter.  They fork from a forkserver that imports the
     renderer once per Python process, so later recordings (``--scenes``) get them
     almost for free.  Each process casts rays with cores // workers threads: 2 x 2
