@@ -47,6 +47,10 @@ class PipelineConfig:
     """Stage 4: pose and parameters of the replacing models."""
     map: MapConfig | None = field(default_factory=MapConfig)
     """Stage 5: fusion, obstacles and voxel map; None for no map (no scene files)."""
+    min_fit_score: float = 0.3
+    """Detections scored below this are reported in detections.json (with the
+    network's own mask) but not refined or fitted: the decoder keeps weak
+    detections so that AP sees the whole precision-recall curve."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,8 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
         outcome: ObjectEstimate | Skip
         if not det.mask.any():
             outcome = Skip("empty mask", i)
+        elif det.score < cfg.min_fit_score:
+            outcome = Skip(f"score below {cfg.min_fit_score:g}", i)
         else:
             lifted = lift_keypoints(det, depth, cfg.lift, K=rec.rig.K_left, dist=rec.rig.dist_left)
             refined = refine_mask(det, depth, lifted, cfg.mincut)

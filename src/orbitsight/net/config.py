@@ -86,8 +86,9 @@ class NetConfig:
 class DecodeConfig:
     """Post-processing of the network's tensors into detections."""
 
-    score_threshold: float = 0.3
-    """Detections below this class probability are dropped."""
+    score_threshold: float = 0.05
+    """Detections below this class probability are dropped (low, as COCO scoring
+    expects; the pipeline fits only those above PipelineConfig.min_fit_score)."""
     top_k: int = 200
     """Candidates kept per class before Fast NMS."""
     nms_iou: float = 0.5
