@@ -11,6 +11,7 @@ from orbitsight.net.data import CachedFrames, build_cache, make_sample, network_
 from orbitsight.net.decode import OUTPUT_NAMES  # noqa: E402
 from orbitsight.net.loss import collate, yolact_kp_loss  # noqa: E402
 from orbitsight.net.model import YolactKP  # noqa: E402
+from orbitsight.net.runtime import DEFAULT_MODEL  # noqa: E402
 from orbitsight.net.train import TrainConfig, train  # noqa: E402
 
 NET = NetConfig()
@@ -82,12 +83,34 @@ def test_onnx_runtime_agrees_with_pytorch(tiny_recording, two_steps, exported):
     a, b = ort_det.forward(x), pt_det.forward(x)
     for name in OUTPUT_NAMES:
         np.testing.assert_allclose(a[name], b[name], rtol=1e-3, atol=1e-4, err_msg=name)
-    da, db = ort_det.raw(image), pt_det.raw(image)
-    assert len(da) == len(db)
-    for p, q in zip(da, db, strict=True):
-        assert p.category_id == q.category_id and abs(p.score - q.score) < 1e-4
-        inter = (p.mask & q.mask).sum()
-        assert inter / max((p.mask | q.mask).sum(), 1) > 0.99
+    # (decoded detections are compared on the shipped, trained model below: an
+    # untrained model's mask logits sit at 0, where rounding flips pixels)
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.is_file() or not DEFAULT_MODEL.with_suffix(".pt").is_file(),
+                    reason="no shipped model")
+def test_shipped_onnx_and_pytorch_weights_give_the_same_detections(tiny_recording):
+    from orbitsight.io.recording import Recording
+    from orbitsight.net.export import load_checkpoint
+    from orbitsight.net.runtime import NetworkDetector, TorchDetector
+
+    module, net, _ = load_checkpoint(DEFAULT_MODEL.with_suffix(".pt"))
+    ort_det, pt_det = NetworkDetector(), TorchDetector(module, net)
+    n = 0
+    for f in range(3):
+        image = Recording(tiny_recording).left(f)
+        x = network_input(image, net)
+        a, b = ort_det.forward(x), pt_det.forward(x)
+        for name in OUTPUT_NAMES:
+            np.testing.assert_allclose(a[name], b[name], rtol=1e-3, atol=2e-4, err_msg=name)
+        da, db = ort_det.raw(image), pt_det.raw(image)
+        assert len(da) == len(db)
+        n += len(da)
+        for p, q in zip(da, db, strict=True):
+            assert p.category_id == q.category_id and abs(p.score - q.score) < 1e-4
+            assert (p.mask & q.mask).sum() / max((p.mask | q.mask).sum(), 1) > 0.99
+            np.testing.assert_allclose(p.keypoints[:, :2], q.keypoints[:, :2], atol=0.05)
+    assert n > 0
 
 
 def test_int8_model_keeps_metadata_and_runs(tiny_recording, exported, tmp_path):

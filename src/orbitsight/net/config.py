@@ -89,12 +89,12 @@ class DecodeConfig:
     score_threshold: float = 0.05
     """Detections below this class probability are dropped (low, as COCO scoring
     expects; the pipeline fits only those above PipelineConfig.min_fit_score)."""
-    top_k: int = 200
-    """Candidates kept per class before Fast NMS."""
+    top_k: int = 50
+    """Candidates kept per class before Fast NMS (scenes hold at most 6 targets)."""
     nms_iou: float = 0.5
     """Fast NMS IoU threshold (per class)."""
-    max_detections: int = 20
-    """At most this many detections per image."""
+    max_detections: int = 12
+    """At most this many detections per image (twice the most targets a scene holds)."""
     mask_threshold: float = 0.5
     """Mask probability threshold."""
     keypoint_threshold: float = 0.05

@@ -65,10 +65,15 @@ def to_detections(raw: list[RawDetection]) -> list[Detection]:
 
 
 class NetworkDetector:
-    """``detector(frame, image) -> list[Detection]`` from the trained network."""
+    """``detector(frame, image) -> list[Detection]`` from the trained network.
+
+    ``threads``: ONNX Runtime intra-op threads (0: its default). One is the
+    default: on the 2-core machine two threads measured 44 ms per forward pass
+    against 22 ms for one (`make bench`), and the pipeline's other stages run
+    beside it."""
 
     def __init__(self, model: str | Path | None = None, decode_cfg: DecodeConfig | None = None,
-                 providers: list[str] | None = None, threads: int = 0):
+                 providers: list[str] | None = None, threads: int = 1):
         import onnxruntime as ort
 
         path = Path(model) if model is not None else DEFAULT_MODEL
