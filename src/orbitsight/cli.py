@@ -100,27 +100,31 @@ def _run_demo(a) -> int:
     print("1/4 generating a synthetic stereo recording with ground truth", flush=True)
     generate(rec, GenerateOptions(frames=a.frames, seed=a.seed, workers=2, overwrite=True))
     sheet = contact_sheet(rec, out / "contact_sheet.png", n=6)
-    use_net = not a.oracle and DEFAULT_MODEL.is_file()
-    if use_net:
-        detector, what = NetworkDetector(), "the shipped network"
-    else:
-        detector, what = OracleDetector(rec, DEGRADED), "oracle detections with network-like noise"
-    print(f"2/4 running the pipeline (stereo depth, {what}, min-cut, fitting, the map)",
-          flush=True)
-    res = run_recording(rec, out / "results", detector)
-    print("3/4 scoring against the ground truth", flush=True)
-    table = format_report(evaluate(rec, res))
-    (out / "eval.md").write_text(table + "\n")
+    runs = []   # (label, detector, results folder)
+    if not a.oracle and DEFAULT_MODEL.is_file():
+        runs.append(("the shipped network", NetworkDetector(), out / "results"))
+    # The degraded oracle too: the shipped network is weak (its model card), and
+    # this run shows stages 3-5 on detections of the quality they are built for.
+    runs.append(("oracle detections with network-like noise", OracleDetector(rec, DEGRADED),
+                 out / ("results-oracle" if runs else "results")))
+    tables = []
+    for n, (what, detector, res_dir) in enumerate(runs, 1):
+        print(f"2/4 pipeline run {n}/{len(runs)}: stereo depth, {what}, min-cut, fitting, "
+              "the map", flush=True)
+        res = run_recording(rec, res_dir, detector)
+        print("3/4 scoring against the ground truth", flush=True)
+        tables.append(f"## {what} ({res.name}/)\n\n" + format_report(evaluate(rec, res)))
+    (out / "eval.md").write_text("\n\n".join(tables) + "\n")
     print("4/4 drawing the fitted replacing models", flush=True)
     fitted = estimates_sheet(rec, res, out / "estimates.png", n=4)
-    print(table)
+    print("\n\n".join(tables))
     print(f"\nrecording:      {rec}")
     print(f"ground truth:   {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
-    print(f"results:        {res}  (detections.json, frames.jsonl)")
-    if (res / "scene.json").is_file():
-        print(f"3-D map:        {res}  (scene.json, scene.glb, planning_scene.yaml, scene.scene)")
+    for what, _, res_dir in runs:
+        print(f"results:        {res_dir}  ({what}: detections.json, frames.jsonl, "
+              "scene.json, scene.glb, planning_scene.yaml, scene.scene)")
     print(f"contact sheet:  {sheet}")
-    print(f"fitted models:  {fitted}")
+    print(f"fitted models:  {fitted}  (from {res.name}/)")
     print(f"scores:         {out / 'eval.md'}")
     return 0
 
