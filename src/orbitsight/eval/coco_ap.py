@@ -72,6 +72,23 @@ def coco_ap(gt: dict, results: list[dict], iou_type: str) -> dict:
     }
 
 
+#: Image and annotation ids of the i-th pooled scene are shifted by i * SCENE_ID_STRIDE.
+SCENE_ID_STRIDE = 1_000_000
+
+
+def pool_scenes(parts: list[tuple[dict, list[dict]]]) -> tuple[dict, list[dict]]:
+    """Per-scene (COCO ground truth, results) pairs -> one pair with disjoint ids."""
+    gt = {**parts[0][0], "images": [], "annotations": []}
+    results = []
+    for i, (g, res) in enumerate(parts):
+        o = i * SCENE_ID_STRIDE
+        gt["images"] += [{**im, "id": im["id"] + o} for im in g["images"]]
+        gt["annotations"] += [{**a, "id": a["id"] + o, "image_id": a["image_id"] + o}
+                              for a in g["annotations"]]
+        results += [{**r, "image_id": r["image_id"] + o} for r in res]
+    return gt, results
+
+
 def gt_as_results(gt: dict) -> list[dict]:
     """The ground truth written as a results file with score 1 (a self-check)."""
     out = []

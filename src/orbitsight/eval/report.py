@@ -16,7 +16,7 @@ import numpy as np
 from orbitsight.catalog import get_template
 from orbitsight.errors import OrbitsightError
 from orbitsight.eval.baselines import baseline_chamfers
-from orbitsight.eval.coco_ap import coco_ap
+from orbitsight.eval.coco_ap import coco_ap, pool_scenes
 from orbitsight.eval.matching import match_frame
 from orbitsight.eval.pose_error import (
     add_s,
@@ -27,7 +27,7 @@ from orbitsight.eval.pose_error import (
 )
 from orbitsight.eval.shape import model_chamfer, model_surface
 from orbitsight.io.coco import decode_mask
-from orbitsight.io.recording import frame_name
+from orbitsight.io.recording import frame_name, recording_dirs
 from orbitsight.io.results import read_frames_jsonl
 
 #: The issue's evaluation band of object distances (metres from the camera).
@@ -78,8 +78,8 @@ def _object_errors(obj: dict, gt_t: dict, points: np.ndarray | None) -> dict:
     return row
 
 
-def _score_recording(rec: Path, res: Path, offset: int) -> dict:
-    """The per-frame part of evaluate for one recording; image ids shifted by ``offset``."""
+def _score_recording(rec: Path, res: Path) -> dict:
+    """The per-frame part of evaluate for one recording."""
     gt = _load(rec / "gt" / "coco.json")
     dets = _load(res / "detections.json")
     frames = _load(res / "frames.jsonl")
@@ -110,28 +110,15 @@ def _score_recording(rec: Path, res: Path, offset: int) -> dict:
                 continue
             key = f"det_{obj['detection']}"
             rows.append(_object_errors(obj, gt_t, pts[key] if key in pts else None))
-    if offset:
-        gt_sub = {**gt_sub,
-                  "images": [{**i, "id": i["id"] + offset} for i in gt_sub["images"]],
-                  "annotations": [{**a, "id": a["id"] + offset, "image_id": a["image_id"] + offset}
-                                  for a in gt_sub["annotations"]]}
-        dets = [{**d, "image_id": d["image_id"] + offset} for d in dets]
     return {"gt": gt_sub, "dets": dets, "rows": rows, "skipped": skipped,
             "unmatched": unmatched, "obstacle_frames": obstacle_frames, "frames": len(frames)}
-
-
-#: Image ids of the i-th scene are shifted by i * SCENE_ID_STRIDE when scenes are pooled.
-SCENE_ID_STRIDE = 1_000_000
 
 
 def scene_pairs(recording: Path, results: Path) -> list[tuple[Path, Path]]:
     """(recording, results) pairs: the pair itself, or one per scene_* recording."""
     if (recording / "rig.json").is_file():
         return [(recording, results)]
-    scenes = sorted(p for p in recording.glob("scene_*") if (p / "rig.json").is_file())
-    if not scenes:
-        raise OrbitsightError(f"{recording}: no recording (rig.json) here or in scene_*/")
-    return [(s, results / s.name) for s in scenes]
+    return [(s, results / s.name) for s in recording_dirs([recording])]
 
 
 def evaluate(recording: str | Path, results: str | Path,
@@ -140,11 +127,8 @@ def evaluate(recording: str | Path, results: str | Path,
 
     A folder of scene_* recordings is scored as one pool, its results read from
     the same scene_* names under ``results`` (as `orbitsight run` writes them)."""
-    parts = [_score_recording(r, o, i * SCENE_ID_STRIDE)
-             for i, (r, o) in enumerate(scene_pairs(Path(recording), Path(results)))]
-    gt = {**parts[0]["gt"], "images": [x for p in parts for x in p["gt"]["images"]],
-          "annotations": [x for p in parts for x in p["gt"]["annotations"]]}
-    dets = [d for p in parts for d in p["dets"]]
+    parts = [_score_recording(r, o) for r, o in scene_pairs(Path(recording), Path(results))]
+    gt, dets = pool_scenes([(p["gt"], p["dets"]) for p in parts])
     rows = [r for p in parts for r in p["rows"]]
     lo, hi = distance_range
     in_band = [r for r in rows if lo <= r["distance_m"] <= hi]

@@ -40,6 +40,21 @@ def frame_name(frame: int) -> str:
     return f"{frame:06d}.png"
 
 
+def recording_dirs(paths: list[str | Path]) -> list[Path]:
+    """Recordings under each path: the path itself or its scene_* folders (as
+    `orbitsight generate --scenes` writes them)."""
+    out = []
+    for p in map(Path, paths):
+        if (p / "rig.json").is_file():
+            out.append(p)
+        else:
+            subs = sorted(q for q in p.glob("scene_*") if (q / "rig.json").is_file())
+            if not subs:
+                raise RecordingError(f"{p}: no recording (rig.json) here or in scene_*/")
+            out.extend(subs)
+    return out
+
+
 @contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it into place on success only."""

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.io.coco import decode_mask
-from orbitsight.io.recording import Recording, atomic_path, frame_name
+from orbitsight.io.recording import Recording, atomic_path, frame_name, recording_dirs
 from orbitsight.net.anchors import match_anchors
 from orbitsight.net.config import NetConfig
 
@@ -46,20 +46,6 @@ class AugmentConfig:
     """Instances smaller than this in the network input are not trained on."""
     heat_sigma: float = 1.0
     """Std of the keypoint-map Gaussians, map pixels."""
-
-
-def recording_dirs(paths: list[str | Path]) -> list[Path]:
-    """Recordings under each path: the path itself or its scene_* folders."""
-    out = []
-    for p in map(Path, paths):
-        if (p / "rig.json").is_file():
-            out.append(p)
-        else:
-            subs = sorted(q for q in p.glob("scene_*") if (q / "rig.json").is_file())
-            if not subs:
-                raise OrbitsightError(f"{p}: no recording (rig.json) here or in scene_*/")
-            out.extend(subs)
-    return out
 
 
 def build_cache(recordings: list[str | Path], out: str | Path, net: NetConfig,

@@ -74,7 +74,7 @@ def _mask_roi(logits: np.ndarray, box_img: np.ndarray, size: tuple[int, int],
 def _peak_subpixel(h: np.ndarray, y: int, x: int) -> tuple[float, float]:
     def off(a: float, b: float, c: float) -> float:
         curv = a - 2 * b + c
-        return float(np.clip(0.5 * (a - c) / curv, -0.5, 0.5)) if curv < 0 else 0.0
+        return min(max(0.5 * float(a - c) / float(curv), -0.5), 0.5) if curv < 0 else 0.0
 
     H, W = h.shape
     dx = off(h[y, x - 1], h[y, x], h[y, x + 1]) if 0 < x < W - 1 else 0.0
@@ -107,7 +107,7 @@ def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
     cfg = cfg or DecodeConfig()
     if not isinstance(outputs, dict):
         outputs = dict(zip(OUTPUT_NAMES, outputs, strict=True))
-    scores = _sigmoid(outputs["scores"].astype(np.float32))
+    scores = _sigmoid(np.asarray(outputs["scores"], np.float32))
     A, C = scores.shape
     anchors = anchors_cxcywh(net)
     if len(anchors) != A:
@@ -124,19 +124,20 @@ def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
     keep = np.asarray(keep, np.int64)
     keep = keep[np.argsort(-cand_score[keep], kind="stable")][: cfg.max_detections]
 
-    protos = outputs["protos"].astype(np.float32)
+    protos = np.asarray(outputs["protos"], np.float32)  # no copy when already float32
     k, Hp, Wp = protos.shape
-    kp_maps = outputs["keypoint_maps"].astype(np.float32)
+    kp_maps = np.asarray(outputs["keypoint_maps"], np.float32)
     img_per_map = net.proto_stride / net.input_scale
     W, H = net.image_size
     thr = float(np.log(cfg.mask_threshold / (1 - cfg.mask_threshold)))
     wpx, hpx = net.input_size
+    # every kept detection's mask logits in one product
+    all_logits = (np.asarray(outputs["coefs"], np.float32)[cand_idx[keep]]
+                  @ protos.reshape(k, -1)).reshape(-1, Hp, Wp)
     dets = []
-    for i in keep:
+    for i, logits in zip(keep, all_logits, strict=True):
         c = int(cand_cls[i])
         box_in = np.clip(boxes_all[i], 0, [wpx, hpx, wpx, hpx])
-        logits = (outputs["coefs"][cand_idx[i]].astype(np.float32) @ protos.reshape(k, -1))
-        logits = logits.reshape(Hp, Wp)
         box_img = box_in / net.input_scale
         roi, (u0, v0, u1, v1) = _mask_roi(logits, box_img, (W, H), img_per_map)
         mask = np.zeros((H, W), bool)

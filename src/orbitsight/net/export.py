@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from orbitsight.errors import OrbitsightError
-from orbitsight.io.recording import Recording, atomic_path
+from orbitsight.io.recording import Recording, atomic_path, recording_dirs
 from orbitsight.net.config import NetConfig
 from orbitsight.net.data import network_input
 from orbitsight.net.decode import OUTPUT_NAMES
@@ -106,8 +106,6 @@ def quantize_int8(fp32: str | Path, out: str | Path, calibration: list[str | Pat
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
-
-    from orbitsight.net.data import recording_dirs
 
     fp32, out = Path(fp32), Path(out)
     if not fp32.is_file():
