@@ -34,27 +34,42 @@ def machine_line() -> str:
     return f"{cpu}, {os.cpu_count()} cores{mem}, Python {platform.python_version()}"
 
 
-def bench_generation(frames: int = 20) -> str:
-    """Generation speed at 640x480: both views, ground truth and PNG writing."""
-    from orbitsight.synth.generate import GenerateOptions, generate_recording
+def bench_generation(frames: int = 40) -> str:
+    """Generation speed at 640x480: both views, ground truth and PNG writing.
 
+    Timed through ``generate``, as ``orbitsight generate`` runs it, in this process
+    (the renderer already imported, its kernels loaded): one recording of ``frames``
+    frames with 1 and with 2 workers, then a small dataset (4 recordings of
+    ``frames // 2``) with 2 workers.
+    The first 2-worker run includes starting the helpers' forkserver (its import of
+    the renderer); the dataset run finds that server running, as every later recording
+    of a ``--scenes`` run does.
+    """
+    import orbitsight.synth.render  # noqa: F401  (imports and compiled kernels: not timed)
+    from orbitsight.synth.generate import GenerateOptions, generate
+
+    runs = [("1 recording", 1, 1, frames, "helpers: none"),
+            ("1 recording", 2, 1, frames, "helper server started in the run"),
+            ("4 recordings", 2, 4, frames // 2, "helper server already running")]
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
     try:
-        for workers in (1, 2):
-            opts = GenerateOptions(frames=frames, seed=1234, workers=workers, progress=False)
+        for k, (what, workers, scenes, n, note) in enumerate(runs):
+            opts = GenerateOptions(frames=n, seed=1234, workers=workers, scenes=scenes,
+                                   progress=False)
             t0 = time.perf_counter()
-            generate_recording(tmp / f"w{workers}", 1234, opts)
+            generate(tmp / f"run{k}", opts)
             dt = time.perf_counter() - t0
-            rows.append((workers, frames, dt, frames / dt))
-            shutil.rmtree(tmp / f"w{workers}")
+            rows.append((what, workers, scenes * n, dt, scenes * n / dt, note))
+            shutil.rmtree(tmp / f"run{k}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     lines = [
-        "| workers | frames | wall time (s) | stereo frames/s |",
-        "| ---: | ---: | ---: | ---: |",
+        "| job | workers | frames | wall time (s) | stereo frames/s | note |",
+        "| --- | ---: | ---: | ---: | ---: | --- |",
     ]
-    lines += [f"| {w} | {n} | {dt:.2f} | {fps:.2f} |" for w, n, dt, fps in rows]
+    lines += [f"| {what} | {w} | {n} | {dt:.2f} | {fps:.2f} | {note} |"
+              for what, w, n, dt, fps, note in rows]
     return "\n".join(lines)
 
 

@@ -155,3 +155,18 @@ def test_bad_arguments_give_one_clear_line(tmp_path, capsys, argv, message):
     assert rc == 2
     assert message in err[-1]
     assert not (tmp_path / "x").exists()
+
+
+def test_helpers_kept_across_recordings_give_the_same_dataset(tmp_path):
+    # One set of helper processes serves every recording of a --scenes run: each
+    # recording must come out as a one-process run makes it.
+    opts = dict(frames=3, image_size=(160, 120), progress=False, scenes=3, seed=5)
+    one = generate(tmp_path / "one", GenerateOptions(workers=1, **opts))
+    two = generate(tmp_path / "two", GenerateOptions(workers=2, **opts))
+    assert [p.name for p in one] == [p.name for p in two] == [
+        "scene_00000", "scene_00001", "scene_00002"]
+    for a, b in zip(one, two, strict=True):
+        for rel in ["left/000000.png", "right/000002.png", "gt/frames/000001.json",
+                    "gt/coco.json", "telemetry.jsonl"]:
+            assert (a / rel).read_bytes() == (b / rel).read_bytes(), (a.name, rel)
+    assert not list((tmp_path / "two").glob(".*partial"))

@@ -8,7 +8,7 @@ import trimesh
 
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.io.rig import default_rig
-from orbitsight.synth import shadows
+from orbitsight.synth import render, shadows
 from orbitsight.synth.render import render_frame
 from orbitsight.synth.scene import Scene, SceneConfig, SceneObject, sample_scene
 from orbitsight.synth.trajectory import look_at
@@ -19,16 +19,18 @@ RIG = default_rig()
 
 
 def _render(scene, lattice: bool, monkeypatch):
-    """Render frame 0 with or without the lattice; returns the frame and the rays cast."""
+    """Render frame 0 with the lattice and the right view's reuse of the left's answers,
+    or with one ray per pixel in both views; returns the frame and the rays cast."""
     rays = []
-    cast = shadows.unoccluded
+    cast = shadows._unoccluded_at
 
-    def counting(rc, p_w, *args):
-        rays.append(len(p_w))
-        return cast(rc, p_w, *args)
+    def counting(rc, idx, *args):
+        rays.append(len(idx))
+        return cast(rc, idx, *args)
 
     monkeypatch.setattr(shadows, "LATTICE", lattice)
-    monkeypatch.setattr(shadows, "unoccluded", counting)
+    monkeypatch.setattr(render, "REUSE_SHADOWS", lattice)  # the right view from the left's
+    monkeypatch.setattr(shadows, "_unoccluded_at", counting)
     return render_frame(scene, RIG, 0), sum(rays)
 
 
@@ -52,7 +54,7 @@ def test_lattice_shadows_match_one_ray_per_pixel(which, monkeypatch):
     scene = _rod_scene() if which == "rod" else sample_scene(1234, SceneConfig(), 1, RIG)
     exact, n_exact = _render(scene, False, monkeypatch)
     fast, n_fast = _render(scene, True, monkeypatch)
-    assert n_fast < 0.4 * n_exact  # a quarter on the lattice, plus edges
+    assert n_fast < 0.3 * n_exact  # a quarter on the left's lattice, plus edges; few on the right
     for a, b in ((exact.left_rgb, fast.left_rgb), (exact.right_rgb, fast.right_rgb)):
         differ = np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 8
         assert differ.mean() < 1e-3  # thin features between lattice pixels, nothing else

@@ -8,6 +8,7 @@ it; the exact 0/1/2 visibilities stay in ``gt/frames/``.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
@@ -30,11 +31,13 @@ def decode_mask(rle: dict) -> np.ndarray:
 
 def mask_bbox(mask: np.ndarray) -> list[float] | None:
     """COCO [x, y, w, h] of the pixels in ``mask`` (pixel-edge convention); None when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
+    m = np.ascontiguousarray(mask, dtype=bool).view(np.uint8)
+    if m.ndim != 2:
+        raise ValueError(f"mask_bbox needs a 2-D mask, got shape {mask.shape}")
+    x, y, w, h = cv2.boundingRect(m)  # one SIMD pass; np.nonzero lists every pixel
+    if w == 0:
         return None
-    x0, y0 = float(xs.min()), float(ys.min())
-    return [x0, y0, float(xs.max()) + 1 - x0, float(ys.max()) + 1 - y0]
+    return [float(x), float(y), float(w), float(h)]
 
 
 def coco_categories() -> list[dict]:

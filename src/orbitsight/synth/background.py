@@ -30,12 +30,24 @@ class HullMesh:
     """(F,) int16 index into HULL_MATERIALS."""
 
 
-def _box(size, center) -> trimesh.Trimesh:
-    import trimesh  # only scene sampling builds meshes: render workers never need it
+_BOX_CORNERS = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5)
+                         for k in (-0.5, 0.5)])
+"""The unit cube's corners, in trimesh.creation.box's vertex order."""
+_BOX_FACES = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5, 1, 4],
+                       [5, 7, 1], [3, 7, 2], [6, 4, 2], [2, 7, 6], [6, 5, 4], [7, 5, 6]])
+"""Its 12 outward-wound triangles (trimesh.creation.box's)."""
 
-    m = trimesh.creation.box(extents=size)
-    m.apply_translation(center)
-    return m
+
+def _boxes(sizes: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (8 B, 3) and faces (12 B, 3) of B axis-aligned boxes (sizes, centres (B, 3)).
+
+    The same boxes as trimesh.creation.box, built in one go: a hull has hundreds of
+    fasteners, and one trimesh object each was most of a scene's set-up time.
+    """
+    sizes, centers = np.asarray(sizes, float), np.asarray(centers, float)
+    v = _BOX_CORNERS[None] * sizes[:, None] + centers[:, None]
+    f = _BOX_FACES[None] + 8 * np.arange(len(sizes))[:, None, None]
+    return v.reshape(-1, 3), f.reshape(-1, 3)
 
 
 def hull_panels(
@@ -51,8 +63,10 @@ def hull_panels(
     seam: gap width in metres.  Seams are real gaps over a dark backing plate,
     fasteners small raised boxes, so both cast and catch shadows.
     """
+    import trimesh  # only scene sampling builds meshes: render workers never need it
+
     ex, ey = extent
-    meshes, mats = [], []
+    sizes, centers, mats = [], [], []
 
     def cuts(length):
         c = [-length / 2]
@@ -67,7 +81,8 @@ def hull_panels(
         for y0, y1 in zip(ys[:-1], ys[1:], strict=True):
             sx, sy = x1 - x0 - seam, y1 - y0 - seam
             cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-            meshes.append(_box((sx, sy, thickness), (cx, cy, -thickness / 2)))
+            sizes.append((sx, sy, thickness))
+            centers.append((cx, cy, -thickness / 2))
             mats.append(int(rng.choice(3, p=(0.55, 0.3, 0.15))))
             # Fasteners: small raised heads along the panel rim.
             inset = 0.025
@@ -78,17 +93,15 @@ def hull_panels(
             pts += [(cx + s * (sx / 2 - inset), y) for y in np.linspace(
                 cy - sy / 2 + inset, cy + sy / 2 - inset, nfy)[1:-1] for s in (-1, 1)]
             for px, py in pts:
-                meshes.append(_box((0.012, 0.012, 0.004), (px, py, 0.002)))
+                sizes.append((0.012, 0.012, 0.004))
+                centers.append((px, py, 0.002))
                 mats.append(4)
-    meshes.append(_box((ex, ey, 0.01), (0.0, 0.0, -thickness - 0.005)))
+    sizes.append((ex, ey, 0.01))
+    centers.append((0.0, 0.0, -thickness - 0.005))
     mats.append(3)
-    face_material = np.concatenate(
-        [np.full(len(m.faces), k, np.int16) for m, k in zip(meshes, mats, strict=True)]
-    )
-    from trimesh.util import concatenate
-
-    mesh = concatenate(meshes)
-    return HullMesh(mesh, face_material)
+    vertices, faces = _boxes(sizes, centers)
+    face_material = np.repeat(np.asarray(mats, np.int16), len(_BOX_FACES))
+    return HullMesh(trimesh.Trimesh(vertices, faces, process=False), face_material)
 
 
 @dataclass(frozen=True)

@@ -16,16 +16,16 @@ import cv2
 import numpy as np
 
 from orbitsight.io.rig import default_rig
-from orbitsight.synth import render
+from orbitsight.synth import kernels, render
 from orbitsight.synth.scene import SceneConfig, sample_scene
 
 STAGES: dict[str, str] = {
     "cast": "Open3D cast_rays: primary rays of both views and keypoint rays",
     "shadow": "Open3D test_occlusions: shadow rays",
     "build": "RaycastingScene construction (the BVH itself is built in the first cast)",
-    "normals": "shading normals: analytic, interpolated or flat",
+    "normals": "shading normals: analytic and interpolated (kernels)",
     "material": "surface_properties: material lookup and procedural textures",
-    "shade": "Blinn-Phong, ambient and Earth-shine",
+    "shade": "kernels.shade_into: Blinn-Phong, ambient and Earth-shine",
     "earth": "Earth and limb radiance of the sky pixels",
     "stars": "stars",
     "sensor": "blur, noise, sRGB",
@@ -33,9 +33,10 @@ STAGES: dict[str, str] = {
     "other": "the rest of render_frame: gathers, scatters, transforms",
 }
 """Column names of the table and what each times."""
-_PATCHED = {"_normals_obj": "normals", "surface_properties": "material", "shade": "shade",
+_PATCHED = {"surface_properties": "material",
             "earth_radiance": "earth", "draw_stars": "stars", "sensor": "sensor",
             "_keypoint_visibility": "keypts"}
+_KERNELS = {"analytic_normals": "normals", "smooth_normals": "normals", "shade_into": "shade"}
 _RC_CALLS = {"cast_rays": "cast", "test_occlusions": "shadow"}
 
 
@@ -78,6 +79,9 @@ def run(seeds: list[int], frames: int, size: tuple[int, int], check_png: str | N
     render._raycasting_scene = lambda *a: _Timed(build(*a), st)
     for name, key in _PATCHED.items():
         setattr(render, name, st.wrap(key, saved[name]))
+    saved_k = {n: getattr(kernels, n) for n in _KERNELS}
+    for name, key in _KERNELS.items():
+        setattr(kernels, name, st.wrap(key, saved_k[name]))
     rows = []
     try:
         for seed in seeds:
@@ -103,6 +107,8 @@ def run(seeds: list[int], frames: int, size: tuple[int, int], check_png: str | N
     finally:
         for name, fn in saved.items():
             setattr(render, name, fn)
+        for name, fn in saved_k.items():
+            setattr(kernels, name, fn)
         render._SCENE_CACHE.clear()  # it holds a timed wrapper
     print(f"{size[0]}x{size[1]}, {frames} frames per scene, ray threads {render.NTHREADS}, "
           "ms per stereo frame")

@@ -174,67 +174,131 @@ def _render_shared(todo: list[int], on_frame=None) -> int:
             on_frame()
 
 
-def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: list[int],
-                     bar) -> None:
-    """Render ``todo`` in this process and ``opts.workers - 1`` helper processes.
-
-    Helpers take a second or more to start (importing Open3D), so they are started
-    from a thread while this process renders from the first moment; all
-    draw frames from one shared counter.  They fork from a forkserver that imports the
-    renderer once per Python process, so later recordings (``--scenes``) get them
-    almost for free.  Each process casts rays with cores // workers threads: 2 x 2
-    threads on two cores measured slower than 2 x 1.
-    """
-    from orbitsight.synth import render
-
+def _helper_context():
+    """The multiprocessing context of the helper processes: a forkserver that has
+    imported the renderer (its compiled kernels included), else spawn."""
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
     if method == "forkserver":
         ctx.set_forkserver_preload(["orbitsight.synth.generate", "orbitsight.synth.render"])
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    shared = (ctx.Value("q", 0), ctx.Value("q", 0))
-    init = (scene, rig, str(root), opts.depth, max(1, (cores or 1) // opts.workers), shared)
-    helpers: dict = {"jobs": []}
-    shown = [0]
+    return ctx
 
-    def start_helpers():
-        try:
-            pool = helpers["pool"] = ctx.Pool(opts.workers - 1, _init_worker, init)
-            helpers["jobs"] = [pool.apply_async(_render_shared, (todo,))
-                               for _ in range(opts.workers - 1)]
-        except BaseException as e:  # re-raised in this process's thread below
-            helpers["error"] = e
+
+class _Helpers:
+    """``n`` helper processes that render frames beside this one, kept for a whole
+    ``generate()`` call so later recordings (``--scenes``) find them running.
+
+    They are started from a thread, because a new helper takes a moment (the
+    forkserver's import of the renderer, when it is not yet running), while this
+    process renders from the first moment.  All processes draw frames from one
+    shared counter, so fast and slow ones share the work out by themselves.  Each
+    casts rays with cores // workers threads: 2 x 2 threads on two cores measured
+    slower than 2 x 1.
+    """
+
+    def __init__(self, workers: int):
+        ctx = _helper_context()
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        self.n = workers - 1
+        self.ray_threads = max(1, (cores or 1) // workers)
+        self.shared = (ctx.Value("q", 0), ctx.Value("q", 0))
+        self._pool = None
+        self._error: BaseException | None = None
+
+        def start():
+            try:
+                self._pool = ctx.Pool(self.n, _init_helper, (self.ray_threads, self.shared))
+            except BaseException as e:  # re-raised in this process's thread by pool()
+                self._error = e
+
+        # The environment holds until close(): the start thread (and a forkserver it
+        # starts, with every later helper) reads it whenever it gets there.
+        self._env = _worker_env()
+        self._env.__enter__()
+        self._starter = threading.Thread(target=start, daemon=True)
+        self._starter.start()
+
+    def pool(self):
+        """The started pool; waits for the start and re-raises its error."""
+        self._starter.join()
+        if self._error is not None:
+            raise self._error
+        return self._pool
+
+    def close(self) -> None:
+        self._starter.join()
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+        if self._env is not None:
+            self._env.__exit__(None, None, None)
+            self._env = None
+
+
+def _init_helper(ray_threads: int, shared) -> None:
+    from orbitsight.synth import render
+
+    render.NTHREADS = ray_threads
+    _W["shared"] = shared
+
+
+def _helper_task(scene, rig: Rig, root: str, depth: bool, todo: list[int]) -> int:
+    """One recording's share of frames in a helper process."""
+    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
+    return _render_shared(todo)
+
+
+def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: list[int],
+                     bar, helpers: _Helpers | None = None) -> None:
+    """Render ``todo`` in this process and the helper processes of ``helpers``
+    (``opts.workers - 1`` new ones, closed at the end, when None)."""
+    from orbitsight.synth import render
+
+    own = helpers is None
+    if own:
+        helpers = _Helpers(opts.workers)
+    nxt, done = helpers.shared
+    nxt.value, done.value = 0, 0  # no helper is drawing between recordings
+    shown = [0]
+    jobs: list = []
+    dispatch = threading.Thread(target=lambda: jobs.extend(
+        helpers.pool().apply_async(_helper_task, (scene, rig, str(root), opts.depth, todo))
+        for _ in range(helpers.n)), daemon=True)
 
     def progress():
-        n = shared[1].value
+        n = done.value
         bar.update(n - shown[0])
         shown[0] = n
-        for job in helpers["jobs"]:
+        for job in list(jobs):
             if job.ready() and not job.successful():
                 job.get()  # a helper failed: raise its error now
 
-    saved_threads = render.NTHREADS
-    starter = threading.Thread(target=start_helpers, daemon=True)
-    with _worker_env():
-        starter.start()
-        try:
-            _init_worker(*init)
-            _render_shared(todo, progress)
-            starter.join()
-            if "error" in helpers:
-                raise helpers["error"]
-            for job in helpers["jobs"]:
-                while not job.ready():
-                    job.wait(0.2)
-                    progress()
-                job.get()
-            progress()
-        finally:
-            render.NTHREADS = saved_threads
-            starter.join()
-            if "pool" in helpers:
-                helpers["pool"].terminate()
-                helpers["pool"].join()
+    saved = render.NTHREADS, dict(_W)
+    try:
+        dispatch.start()
+        _W.update(scene=scene, rig=rig, root=Path(root), depth=opts.depth,
+                  shared=helpers.shared)
+        render.NTHREADS = helpers.ray_threads
+        _render_shared(todo, progress)
+        dispatch.join()
+        helpers.pool()  # re-raises a failed start
+        for job in jobs:
+            while not job.ready():
+                job.wait(0.05)
+                progress()
+            job.get()
+        progress()
+    except BaseException:
+        own = True  # helpers may still be drawing frames of this recording: stop them
+        raise
+    finally:
+        render.NTHREADS = saved[0]
+        _W.clear()
+        _W.update(saved[1])
+        dispatch.join()
+        if own:
+            helpers.close()
 
 
 def _render_one(frame: int) -> int:
@@ -258,8 +322,13 @@ def _manifest(opts: GenerateOptions, seed: int) -> dict:
     return {"generator": "orbitsight", "version": __version__, "seed": seed, "options": keep}
 
 
-def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
-    """Make one recording at ``out``; resumes a matching ``.partial`` folder."""
+def generate_recording(out: Path, seed: int, opts: GenerateOptions,
+                       helpers: _Helpers | None = None) -> Path:
+    """Make one recording at ``out``; resumes a matching ``.partial`` folder.
+
+    ``helpers``: helper processes to share the frames with (``generate`` keeps one set
+    for all its recordings); None starts ``opts.workers - 1`` for this recording.
+    """
     from orbitsight.synth.groundtruth import scene_description
     from orbitsight.synth.scene import sample_scene
 
@@ -294,7 +363,7 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
                 _render_one(f)
                 bar.update()
         else:
-            _render_parallel(scene, rig, partial, opts, todo, bar)
+            _render_parallel(scene, rig, partial, opts, todo, bar, helpers)
     finally:
         bar.close()
 
@@ -326,8 +395,18 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions) -> Path:
 def generate(out: str | Path, opts: GenerateOptions) -> list[Path]:
     """Make the recordings ``opts`` asks for under ``out``; returns their folders."""
     out = Path(out)
+    if opts.workers == 1:
+        return _generate(out, opts, None)
+    helpers = _Helpers(opts.workers)
+    try:
+        return _generate(out, opts, helpers)
+    finally:
+        helpers.close()
+
+
+def _generate(out: Path, opts: GenerateOptions, helpers: _Helpers | None) -> list[Path]:
     if opts.scenes == 1:
-        return [generate_recording(out, opts.seed, opts)]
+        return [generate_recording(out, opts.seed, opts, helpers)]
     out.mkdir(parents=True, exist_ok=True)
     i, n = opts.shard
     made = []
@@ -336,5 +415,6 @@ def generate(out: str | Path, opts: GenerateOptions) -> list[Path]:
         if path.exists() and not opts.overwrite:
             made.append(path)  # finished by an earlier run: resuming a dataset skips it
             continue
-        made.append(generate_recording(path, scene_seed(opts.seed, s, opts.scenes), opts))
+        made.append(generate_recording(path, scene_seed(opts.seed, s, opts.scenes), opts,
+                                       helpers))
     return made

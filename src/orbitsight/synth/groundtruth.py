@@ -69,7 +69,8 @@ def _mat(T: np.ndarray) -> list:
 
 def _mask_fields(mask: np.ndarray) -> dict:
     """area, bbox (None when empty) and RLE segmentation of one visible mask."""
-    return {"area": int(mask.sum()), "bbox": mask_bbox(mask), "segmentation": encode_mask(mask)}
+    return {"area": int(np.count_nonzero(mask)), "bbox": mask_bbox(mask),
+            "segmentation": encode_mask(mask)}
 
 
 def frame_record(fr, frame: int, time: float) -> dict:

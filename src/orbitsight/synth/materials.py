@@ -97,11 +97,6 @@ def normalize(a: np.ndarray) -> np.ndarray:
     return a / (np.sqrt(dot(a, a)) + np.float32(1e-12))[:, None]
 
 
-def matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 3) @ (3,) without the slow generic matvec path."""
-    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
-
-
 def rows_times(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     """``a @ m.T`` for (N, C) float32 rows and a (D, C) matrix: (N, D) float32.
 
@@ -219,64 +214,6 @@ _WEAR_METAL_GAIN = 1.5
 """Metal: wear offsets scaled by this (its small diffuse part varies more)."""
 
 
-def _plane(n_obj: np.ndarray) -> np.ndarray:
-    """(N,) uint8 tri-planar plane of (N, 3) normals: 0 (x, y) for faces towards
-    +-z, 1 (y, z) towards +-x, 2 (z, x) towards +-y."""
-    an = np.abs(n_obj)
-    ax, ay, az = an[:, 0], an[:, 1], an[:, 2]
-    mz = az >= ax
-    mz &= az >= ay
-    k = np.uint8(2) - (ax >= ay).view(np.uint8)
-    k[mz] = 0
-    return k
-
-
-def wear(p_flat: np.ndarray, rows3: np.ndarray, k: np.ndarray, footprint: np.ndarray,
-         metal: np.ndarray | None = None) -> np.ndarray:
-    """Albedo factors (N,) float32 around 1: mottling, grime and scuffs.
-
-    p_flat: raveled (M, 3) float32 object points; rows3: (N,) int 3 x the rows
-    of the points to texture; k: (N,) their planes (``_plane``); footprint: (N,)
-    pixel size on the surface (m); metal: indices (into the N) of brushed metal,
-    whose lookup is stretched along one axis.  Object frame and tri-planar, so
-    the pattern sticks to the object and is the same in both stereo views.  The
-    finest octave and the grime fade out once under ~2.5 pixels (no aliasing).
-    Object points must lie within ~40 m of the origin (int16 texel coordinates
-    in cv2.remap); the texture wraps.
-    """
-    n = len(rows3)
-    # cv2.remap keeps images and maps under 32767 on a side: lay points out 1024 wide.
-    cols = 1024
-    rows = max(1, -(-n // cols))
-    u = np.zeros(rows * cols, np.float32)
-    v = np.zeros(rows * cols, np.float32)
-    pick = rows3 + k
-    np.take(p_flat, pick, out=u[:n], mode="clip")
-    # Second coordinate: the next axis, cyclically.
-    pick += 1
-    pick[k == 2] -= 3
-    np.take(p_flat, pick, out=v[:n], mode="clip")
-    inv = np.float32(1.0 / _WEAR_TEXEL)
-    u *= inv
-    v *= inv
-    if metal is not None and len(metal):
-        u[metal] *= np.float32(_WEAR_BRUSH)
-    # Wrap into the tile first: cv2.remap is far slower on points outside the image.
-    size = np.float32(_WEAR.shape[0])
-    for c in (u, v):
-        c -= np.floor(c * np.float32(1.0 / size)) * size
-    t = cv2.remap(_WEAR, u.reshape(rows, cols), v.reshape(rows, cols), cv2.INTER_LINEAR,
-                  borderMode=cv2.BORDER_WRAP).reshape(rows * cols, 2)[:n]
-    # Fine detail: full up to 4 texels per pixel, gone at 8.
-    w = footprint * np.float32(-inv / 4.0)
-    w += np.float32(2.0)
-    np.clip(w, 0, 1, out=w)
-    w *= t[:, 0]
-    w += t[:, 1]
-    w += np.float32(1.0)
-    return w
-
-
 def surface_properties(
     mat_idx: np.ndarray, p_obj: np.ndarray, n_obj: np.ndarray, footprint: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -286,31 +223,27 @@ def surface_properties(
     object-frame points and unit normals; footprint: (N,) float32 pixel size on
     the surface in metres (texture anti-aliasing).  Returns diffuse (N, 3),
     specular (N, 3), shininess (N,) and the perturbed normals (N, 3), object frame.
+
+    Paints (not the background hull's) and metals carry wear: mottling, grime and
+    scuffs from a tileable texture (``_WEAR``, texel ``_WEAR_TEXEL``), sampled
+    tri-planarly in the object frame so the pattern sticks to the object and is the
+    same in both stereo views; metal's lookup is stretched along one axis (brushed
+    grain) and varies more.  The finest octave and the grime fade out once under
+    ~2.5 pixels (no aliasing).  Both the lookups and the wear are one compiled pass
+    (``kernels.base_reflectance``); foil, solar cells and markers follow per material.
     """
-    diffuse = np.take(_DIFFUSE, mat_idx, axis=0)
-    specular = np.take(_SPECULAR, mat_idx, axis=0)
-    shin = np.take(_SHININESS, mat_idx)
+    from orbitsight.synth import kernels  # compiled code: only rendering needs it
+
+    mat_idx = np.asarray(mat_idx, np.int16)
+    p_obj = np.ascontiguousarray(p_obj, np.float32)
+    n_obj = np.ascontiguousarray(n_obj, np.float32)
+    footprint = np.ascontiguousarray(footprint, np.float32)
+    diffuse, specular, shin = kernels.base_reflectance(
+        mat_idx, p_obj, n_obj, footprint, _DIFFUSE, _SPECULAR, _SHININESS, _WORN, _IS_METAL,
+        _WEAR, np.float32(1.0 / _WEAR_TEXEL), np.float32(_WEAR_BRUSH),
+        np.float32(_WEAR_METAL_GAIN))
     n_out = n_obj
     counts = np.bincount(mat_idx, minlength=len(MATERIAL_NAMES))
-    if (counts * _WORN).any():
-        worn = np.flatnonzero(np.take(_WORN, mat_idx))
-        metal = None
-        if (counts * _IS_METAL).any():
-            metal = np.flatnonzero(np.take(_IS_METAL, np.take(mat_idx, worn)))
-        k = np.take(_plane(n_obj), worn)
-        p_flat = np.ascontiguousarray(p_obj, np.float32).ravel()
-        f = wear(p_flat, worn * 3, k, np.take(footprint, worn), metal)
-        has_metal = metal is not None and len(metal) > 0
-        if has_metal:
-            # Metal's diffuse part is small: vary it more (anodising, brushing).
-            f[metal] = (f[metal] - np.float32(1)) * np.float32(_WEAR_METAL_GAIN) + np.float32(1)
-        fall = np.ones(len(mat_idx), np.float32)
-        fall[worn] = f
-        for c in range(3):
-            diffuse[:, c] *= fall
-        if has_metal:
-            wm = worn[metal]
-            specular[wm] *= (np.float32(0.6) + np.float32(0.4) * f[metal])[:, None]
     for mi in np.nonzero(counts * _TEXTURED)[0]:
         sel = np.nonzero(mat_idx == mi)[0]
         m = MATERIALS[MATERIAL_NAMES[mi]]
@@ -346,59 +279,6 @@ def _solar(sel, p_obj, n_obj, footprint, diffuse, specular, shin) -> None:
     shin[s] = np.float32(300.0)
 
 
-def shade(
-    diffuse: np.ndarray,
-    specular: np.ndarray,
-    shin: np.ndarray,
-    n_dot_sun: np.ndarray,
-    n_dot_view: np.ndarray,
-    view_dot_sun: np.ndarray,
-    n_dot_earth: np.ndarray,
-    lit: np.ndarray,
-    light: LightRig,
-) -> np.ndarray:
-    """Linear radiance (3, N) float32, channel first: hard sun (masked by ``lit``),
-    ambient and Earth-shine.
-
-    Takes diffuse and specular colours (N, 3), shininess (N,) and the per-pixel
-    cosines (N,) between the unit shading normal, the unit vector to the camera,
-    the sun and the Earth; lit: (N,) bool, False where a shadow ray was blocked.
-    Blinn-Phong with an energy-normalised lobe.  Works per channel on 1-D arrays
-    (numpy broadcasts (N, 1) x (3,) slowly).
-    """
-    cos_sun = np.maximum(n_dot_sun, np.float32(0.0))
-    cos_sun *= lit
-    nde = np.maximum(n_dot_earth, np.float32(0.0))
-    # n.h from cosines alone: h = (v + s) / |v + s|, |v + s|^2 = 2 + 2 v.s.
-    ndh = view_dot_sun * np.float32(2)
-    ndh += np.float32(2)
-    np.maximum(ndh, np.float32(1e-6), out=ndh)
-    np.sqrt(ndh, out=ndh)
-    np.divide(n_dot_view + n_dot_sun, ndh, out=ndh)
-    np.clip(ndh, np.float32(1e-6), np.float32(1.0), out=ndh)
-    lobe = np.log(ndh, out=ndh)
-    lobe *= shin
-    np.exp(lobe, out=lobe)
-    lobe *= shin + np.float32(8.0)
-    lobe *= cos_sun
-    lobe *= np.float32(1 / (8.0 * np.pi))
-    # In place, one scratch row: fresh (N,) temporaries cost page faults, not arithmetic.
-    out = np.empty((3, len(cos_sun)), np.float32)
-    tmp = np.empty(len(cos_sun), np.float32)
-    for c in range(3):
-        sun_c = np.float32(light.sun_rgb[c])
-        o = out[c]
-        np.multiply(cos_sun, sun_c, out=o)
-        np.multiply(nde, np.float32(light.earthshine_rgb[c]), out=tmp)
-        o += tmp
-        o += np.float32(light.ambient_rgb[c])
-        o *= diffuse[:, c]
-        np.multiply(lobe, specular[:, c], out=tmp)
-        tmp *= sun_c
-        o += tmp
-    return out
-
-
 @dataclass(frozen=True)
 class LightRig:
     """The orbital lighting of a scene (linear RGB irradiance, relative units)."""
@@ -411,3 +291,8 @@ class LightRig:
     """Uniform fill (scattering off nearby structure)."""
     earthshine_rgb: tuple[float, float, float] = (0.045, 0.065, 0.10)
     """Weak bluish fill from the Earth's direction."""
+
+    def colours(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sun, Earth-shine, ambient) as (3,) float32 arrays, the order ``shade_into`` takes."""
+        return (np.asarray(self.sun_rgb, np.float32), np.asarray(self.earthshine_rgb, np.float32),
+                np.asarray(self.ambient_rgb, np.float32))

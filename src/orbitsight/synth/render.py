@@ -21,18 +21,11 @@ import open3d.core as o3c
 
 from orbitsight.camera import invert_transform, pixel_rays, project, transform_points
 from orbitsight.io.rig import Rig
+from orbitsight.synth import kernels
 from orbitsight.synth.background import draw_stars, earth_radiance
-from orbitsight.synth.materials import (
-    LightRig,
-    dot,
-    matvec,
-    normalize,
-    rows_times,
-    shade,
-    surface_properties,
-)
-from orbitsight.synth.scene import CameraEffects, Scene, SceneObject, analytic_normals
-from orbitsight.synth.shadows import sun_visible
+from orbitsight.synth.materials import LightRig, rows_times, surface_properties
+from orbitsight.synth.scene import CameraEffects, Scene, SceneObject
+from orbitsight.synth.shadows import sun_map, sun_visible, sun_visible_from
 
 if TYPE_CHECKING:
     import trimesh
@@ -42,6 +35,10 @@ NTHREADS = int(os.environ.get("ORBITSIGHT_RAY_THREADS", 0)) or (
 """Ray-casting threads: $ORBITSIGHT_RAY_THREADS, else the CPUs this process may use
 (Open3D's own default oversubscribes).  A second thread gains little: set it to 1
 in per-frame worker processes."""
+kernels.warm_up()
+REUSE_SHADOWS = True
+"""The right view takes the left view's shadow answers where they apply
+(``shadows.sun_visible_from``); False casts its own (the reference of the tests)."""
 KEYPOINT_EPS_M = 2e-3
 """A keypoint is hidden when a surface lies this far in front of it on its camera ray."""
 
@@ -167,21 +164,6 @@ def _raycasting_scene(objects, poses) -> o3d.t.geometry.RaycastingScene:
     return rc
 
 
-def _normals_obj(obj: SceneObject, p_obj, prim, uvs, g_obj) -> np.ndarray:
-    """Shading normals (N, 3) in the object frame: analytic, interpolated or flat."""
-    if obj.part_shapes is not None:
-        return analytic_normals(obj.part_shapes, obj.face_part[prim], p_obj, g_obj)
-    if obj.vertex_normals_obj is not None:
-        tri = np.take(obj.faces, prim, axis=0)
-        vn = obj.vertex_normals_obj
-        u, v = uvs[:, :1], uvs[:, 1:]
-        n = (1 - u - v) * np.take(vn, tri[:, 0], axis=0)
-        n += u * np.take(vn, tri[:, 1], axis=0)
-        n += v * np.take(vn, tri[:, 2], axis=0)
-        return normalize(n)
-    return g_obj
-
-
 _ROW = np.dtype((np.void, 12))
 
 
@@ -191,32 +173,18 @@ def _put_rows(dst: np.ndarray, idx: np.ndarray, rows: np.ndarray) -> None:
     np.put(dst.view(_ROW).ravel(), idx, np.ascontiguousarray(rows, np.float32).view(_ROW).ravel())
 
 
-def _negate_rows(a: np.ndarray, flip: np.ndarray) -> None:
-    """Negate the rows of (N, 3) ``a`` where (N,) bool ``flip``, in place.
+def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, sun_from=None):
+    """Linear radiance (H, W, 3) float32, depth (H, W) float32, instance ids (H, W) uint16
+    and, for a first view (``sun_from`` None) through a pinhole camera, its SunMap.
 
-    A few rows through an index list, many through a sign per column: both far
-    cheaper than a boolean row mask.
+    ``sun_from``: the other stereo view's SunMap, whose shadow answers this view reuses
+    (``shadows.sun_visible_from``); None casts this view's own lattice.
     """
-    idx = np.nonzero(flip)[0]
-    if len(idx) * 16 < len(a):
-        if len(idx):
-            a[idx] *= -1
-        return
-    sign = np.float32(1) - np.float32(2) * flip
-    for c in range(a.shape[1]):
-        a[:, c] *= sign
-
-
-def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
-    """Linear radiance (H, W, 3) float32, depth (H, W) float32, instance ids (H, W) uint16."""
     w, h = size
     d_cam = camera_rays(K, dist, size)
     R = T_world_view[:3, :3].astype(np.float32)
     o = T_world_view[:3, 3].astype(np.float32)
-    d_w = rows_times(d_cam, R)
-    rays = np.empty((len(d_w), 6), np.float32)
-    rays[:, :3] = o
-    rays[:, 3:] = d_w
+    rays, d_w = kernels.primary_rays(d_cam, R, o)
     ans = rc.cast_rays(o3c.Tensor.from_numpy(rays), nthreads=NTHREADS)
     t_hit = ans["t_hit"].numpy()
     gid_all = ans["geometry_ids"].numpy()
@@ -229,18 +197,11 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     order = np.argsort(gid.astype(np.uint8 if len(objects) <= 256 else np.uint16), kind="stable")
     hi, gid = np.take(hi, order), np.take(gid, order).astype(np.int64)
     bounds = np.searchsorted(gid, np.arange(len(objects) + 1))
-    th = np.take(t_hit, hi)
-    dh = np.take(d_w, hi, axis=0)
-    prim = np.take(ans["primitive_ids"].numpy(), hi).astype(np.int64)
-    g = np.take(ans["primitive_normals"].numpy(), hi, axis=0)
-    g_dot_d = dot(g, dh)
-    _negate_rows(g, g_dot_d > 0)
-    p_w = np.empty_like(dh)
-    for c in range(3):  # per column: numpy broadcasts (N, 1) x (N, 3) slowly
-        np.multiply(dh[:, c], th, out=p_w[:, c])
-        p_w[:, c] += o[c]
+    th, dh, prim, g, g_dot_d, p_w = kernels.gather_hits(
+        hi, t_hit, d_w, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(), o)
 
     m = len(hi)
+    uvs_all = ans["primitive_uvs"].numpy()
     p_obj = np.empty((m, 3), np.float32)
     n_obj = np.empty((m, 3), np.float32)
     mats = np.empty(m, np.int16)
@@ -255,12 +216,15 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
         p_o = p_w[a:b] if Rk is None else rows_times(
             p_w[a:b] - poses[k][:3, 3].astype(np.float32), Rt)
         g_o = g[a:b] if Rk is None else rows_times(g[a:b], Rt)
-        uvs = None if obj.vertex_normals_obj is None else np.take(
-            ans["primitive_uvs"].numpy(), hi[a:b], axis=0)
-        n_o = _normals_obj(obj, p_o, prim[a:b], uvs, g_o)
-        if n_o is not g_o:
+        if obj.vertex_normals_obj is not None:
+            n_o = kernels.smooth_normals(obj.faces, obj.vertex_normals_obj, prim[a:b], uvs_all,
+                                         hi[a:b], g_o)
+        elif obj.part_shapes is not None:
             # Sheets and back faces: the shading normal faces the same side as the hit face.
-            _negate_rows(n_o, dot(n_o, g_o) < 0)
+            n_o = kernels.analytic_normals(obj.part_shapes, obj.face_part, prim[a:b], p_o, g_o,
+                                           True)
+        else:
+            n_o = g_o
         p_obj[a:b], n_obj[a:b] = p_o, n_o
         mats[a:b] = np.take(obj.face_material, prim[a:b])
     # Pixel footprint on the surface: range over focal length, stretched by obliquity.
@@ -270,22 +234,22 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     for a, b, Rk in groups:
         if Rk is not None:
             n_w[a:b] = rows_times(n2[a:b], Rk)
-    # Smooth or bumped normals must not turn away from the camera.
-    ndv = -dot(n_w, dh)
-    bad = np.nonzero(ndv < 0.02)[0]
-    if len(bad):
-        n_w[bad] = normalize(n_w[bad] - (0.02 - ndv[bad])[:, None] * dh[bad])
-        ndv[bad] = -dot(n_w[bad], dh[bad])
-
+    # Smooth or bumped normals must not turn away from the camera (view_terms turns them).
     sun = scene.sun_dir_world.astype(np.float32)
-    nds = matvec(n_w, sun)
-    facing = (matvec(g, sun) > 0) & (nds > 0)
-    lit = sun_visible(rc, hi, facing, gid, th, p_w, g, sun, size, NTHREADS)
-    vds = -matvec(dh, sun)
-    nde = matvec(n_w, light.earth_dir_world.astype(np.float32))
+    ndv, nds, facing, vds, nde = kernels.view_terms(
+        n_w, dh, g, sun, light.earth_dir_world.astype(np.float32))
+    if sun_from is not None:
+        lit = sun_visible_from(rc, sun_from, facing, gid, th, p_w, g, sun, NTHREADS)
+    else:
+        lit = sun_visible(rc, hi, facing, gid, th, p_w, g, sun, size, NTHREADS)
+    # A map for the other view: only from a first view, and only for a pinhole camera.
+    pinhole = not np.any(np.asarray(dist) != 0)
+    smap = None
+    if sun_from is None and pinhole:
+        smap = sun_map(hi, facing, gid, th, lit, size, T_world_view, K)
     img = np.zeros((h * w, 3), np.float32)
-    rad = shade(diffuse, specular, shin, nds, ndv, vds, nde, lit, light)
-    _put_rows(img, hi, np.ascontiguousarray(rad.T))
+    kernels.shade_into(img, hi, diffuse, specular, shin, nds, ndv, vds, nde, lit,
+                       *light.colours())
 
     # Whole images at once, cheaper than scatters; misses' geometry id is Open3D's
     # INVALID_ID (2^32 - 1), which mode="clip" sends to the trailing 0.
@@ -302,7 +266,7 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light):
     img = img.reshape(h, w, 3)
     draw_stars(img, free.reshape(h, w), scene.sky, T_world_view[:3, :3], K, dist)
 
-    return img, depth.reshape(h, w), inst.reshape(h, w)
+    return img, depth.reshape(h, w), inst.reshape(h, w), smap
 
 
 _SRGB_LUT = np.clip(
@@ -334,15 +298,12 @@ def sensor(img: np.ndarray, gain: float, fx: CameraEffects | None, rng) -> np.nd
         img = cv2.GaussianBlur(img, (0, 0), fx.blur_sigma)
     # Blur is linear, so exposure and full-well scaling fold into one multiply after it.
     e = img * np.float32(gain * fx.full_well)
-    np.maximum(e, 0, out=e)
-    sd = e + np.float32(fx.read_noise**2)
-    np.sqrt(sd, out=sd)
     noise = np.empty_like(e)
     cv2.setRNGSeed(int(rng.integers(1, 2**31)))
     cv2.randn(noise.reshape(e.shape[0], -1), 0.0, 1.0)
-    sd *= noise
-    sd += e
-    return to_srgb8(sd, 1.0 / fx.full_well)
+    # Shot noise sqrt(e + read^2) times the normal draw, then to_srgb8's table, in one pass.
+    return kernels.sensor_srgb(e, noise, np.float32(fx.read_noise**2),
+                               np.float32(4095 / fx.full_well), _SRGB_LUT)
 
 
 def _keypoint_visibility(rc, kp_cam, kp_img, T_world_cam, size, d_cam_border) -> np.ndarray:
@@ -382,8 +343,9 @@ def render_frame(scene: Scene, rig: Rig, frame: int) -> FrameRender:
     size = rig.image_size
     args_l = (rc, scene, objects, poses, T_wl, rig.K_left, rig.dist_left, size, light)
     args_r = (rc, scene, objects, poses, T_wr, rig.K_right, rig.dist_right, size, light)
-    left, depth_l, inst_l = _render_view(*args_l)
-    right, depth_r, inst_r = _render_view(*args_r)
+    left, depth_l, inst_l, sun_l = _render_view(*args_l)
+    # The right view reuses the left's shadow answers (both see the same surfaces).
+    right, depth_r, inst_r, _ = _render_view(*args_r, sun_from=sun_l if REUSE_SHADOWS else None)
     rng = np.random.default_rng([scene.seed, frame])
     fx = scene.effects
     gain = scene.exposure * (1 + (fx.exposure_jitter if fx else 0.0) * rng.standard_normal())

@@ -70,19 +70,13 @@ def obb_overlap(a, b, margin: float = 0.0) -> bool:
     ca, Ra, ha = a
     cb, Rb, hb = b
     ha, hb = ha + margin, hb + margin
-    d = cb - ca
-    axes = [Ra[:, i] for i in range(3)] + [Rb[:, i] for i in range(3)]
-    axes += [np.cross(Ra[:, i], Rb[:, j]) for i in range(3) for j in range(3)]
-    for ax in axes:
-        n = np.linalg.norm(ax)
-        if n < 1e-9:
-            continue
-        ax = ax / n
-        ra = np.sum(ha * np.abs(Ra.T @ ax))
-        rb = np.sum(hb * np.abs(Rb.T @ ax))
-        if abs(d @ ax) > ra + rb:
-            return False
-    return True
+    # The 15 candidate axes as rows: both boxes' axes and their pairwise cross products.
+    axes = np.concatenate([Ra.T, Rb.T, np.cross(Ra.T[:, None], Rb.T[None]).reshape(9, 3)])
+    n = np.linalg.norm(axes, axis=1)
+    axes = axes[n >= 1e-9] / n[n >= 1e-9, None]
+    ra = np.abs(axes @ Ra) @ ha
+    rb = np.abs(axes @ Rb) @ hb
+    return not np.any(np.abs(axes @ (cb - ca)) > ra + rb)
 
 
 def _corners(box) -> np.ndarray:

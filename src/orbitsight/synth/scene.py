@@ -181,38 +181,16 @@ def analytic_normals(
     The formulas of the catalog's ``Model.shading_normals`` (cylinder side radial,
     sphere radial, cone side analytic; boxes, caps and cone bases flat), in float32
     and deciding cap-or-side from the hit face's normal ``g_obj`` (N, 3) rather than
-    by nearest surface, which is what the ray actually hit.
+    by nearest surface, which is what the ray actually hit.  ``part``: (N,) part index
+    of each point.  One compiled pass (``kernels.analytic_normals``).
     """
-    n = g_obj.copy()
-    # Flat parts keep the face normal: only pixels of curved parts do the work.
-    curved = np.nonzero(np.take(shapes[:, 0], part) != 0)[0]
-    if len(curved) == 0:
-        return n
-    sh = np.take(shapes, np.take(part, curved), axis=0)
-    g_c = np.take(g_obj, curved, axis=0)
-    kind = sh[:, 0].astype(np.int8)
-    n_c = g_c.copy()
-    axis = sh[:, 4:7]
-    d = np.take(p_obj, curved, axis=0) - sh[:, 1:4]
-    along = np.einsum("ij,ij->i", d, axis)
-    side = (kind == 1) | (kind == 3)
-    thr = np.where(kind == 3, 0.5 * (1 + sh[:, 8]), 0.5)  # caps and bases have |g.axis| = 1
-    side &= np.abs(np.einsum("ij,ij->i", g_c, axis)) < thr
-    radial = d - along[:, None] * axis
-    rho = np.sqrt(np.einsum("ij,ij->i", radial, radial))
-    ok = rho > 1e-9
-    cyl = side & (kind == 1) & ok
-    n_c[cyl] = radial[cyl] / rho[cyl, None]
-    cone = side & (kind == 3) & ok
-    if np.any(cone):
-        ru = radial[cone] / rho[cone, None]
-        n_c[cone] = sh[cone, 7:8] * ru - sh[cone, 8:9] * axis[cone]
-    sph = kind == 2
-    if np.any(sph):
-        r = np.sqrt(np.einsum("ij,ij->i", d[sph], d[sph]))
-        n_c[sph] = d[sph] / np.maximum(r, 1e-9)[:, None]
-    n[curved] = n_c
-    return n
+    from orbitsight.synth import kernels  # compiled code: only rendering needs it
+
+    part = np.asarray(part)
+    return kernels.analytic_normals(
+        np.ascontiguousarray(shapes, np.float32), part.astype(np.int32, copy=False),
+        np.arange(len(part), dtype=np.int64), np.ascontiguousarray(p_obj, np.float32),
+        np.ascontiguousarray(g_obj, np.float32), False)
 
 
 @lru_cache(maxsize=256)

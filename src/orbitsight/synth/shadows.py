@@ -25,8 +25,12 @@ renders to the same bytes.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import open3d.core as o3c
+
+from orbitsight.synth import kernels
 
 SHADOW_EPS_M = 1e-3
 """Shadow-ray start offset along the surface normal (plus 5e-4 per metre of range)."""
@@ -45,34 +49,19 @@ def unoccluded(rc, p_w: np.ndarray, g: np.ndarray, t: np.ndarray, sun: np.ndarra
     t: (N,) range from the camera in metres (sets the start offset); sun: (3,) unit
     direction towards the sun; all float32, world frame.
     """
-    if len(p_w) == 0:
+    return _unoccluded_at(rc, np.arange(len(p_w)), p_w, g, t, sun, nthreads)
+
+
+def _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads) -> np.ndarray:
+    """``unoccluded`` of the points ``idx`` (M,) of p_w, g and t (gathered as the rays
+    are built)."""
+    if len(idx) == 0:
         return np.zeros(0, bool)
-    off = SHADOW_EPS_M + np.float32(5e-4) * t  # start above the surface, range-scaled
-    rays = np.empty((len(p_w), 6), np.float32)
-    for c in range(3):
-        rays[:, c] = p_w[:, c] + g[:, c] * off
-        rays[:, 3 + c] = sun[c]
+    # Start above the surface, range-scaled.
+    rays = kernels.shadow_rays(np.asarray(idx, np.int64), p_w, g, t, np.asarray(sun, np.float32),
+                               np.float32(SHADOW_EPS_M), np.float32(5e-4))
     occ = rc.test_occlusions(o3c.Tensor.from_numpy(rays), nthreads=nthreads).numpy()
     return occ == 0
-
-
-_LAYOUT: dict[tuple[int, int], tuple] = {}
-
-
-def _padded_layout(size: tuple[int, int]) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
-    """(hp, wp), each pixel's index (H*W,) int64 in the padded image and in its lattice
-    (-1 off the lattice), for images of ``size`` = (W, H); cached.
-
-    Padded images have odd sides 2 m + 1, lattice pixels at even (y, x), and their
-    last lattice row and column in the padding (-1: cells at the border cast).
-    """
-    if size not in _LAYOUT:
-        w, h = size
-        hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
-        y, x = np.divmod(np.arange(w * h), w)
-        lattice = np.where(((y | x) & 1) == 0, (y // 2) * (wp // 2 + 1) + x // 2, -1)
-        _LAYOUT[size] = ((hp, wp), y * wp + x, lattice)
-    return _LAYOUT[size]
 
 
 def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.ndarray,
@@ -86,55 +75,69 @@ def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.
     p_w, g: (N, 3) float32 hit points and face normals (towards the camera), world frame.
     """
     def cast(idx):
-        return unoccluded(rc, np.take(p_w, idx, axis=0), np.take(g, idx, axis=0),
-                          np.take(t, idx), sun, nthreads)
+        return _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads)
 
     out = np.zeros(len(pix), bool)
     if not LATTICE:
         fi = np.flatnonzero(facing)
         out[fi] = cast(fi)
         return out
-    (hp, wp), pp, lat_index = _padded_layout(size)
-    li = np.take(lat_index, pix)
-    pp = np.take(pp, pix)
-    key = np.full(hp * wp, -1, np.int32)  # object index where the pixel faces the sun
-    np.put(key, pp, np.where(facing, gid.astype(np.int32), np.int32(-1)))
-    rng = np.zeros(hp * wp, np.float32)
-    np.put(rng, pp, t)
-    key, rng = key.reshape(hp, wp), rng.reshape(hp, wp)
-
-    kl, rl = key[::2, ::2], rng[::2, ::2]
-    on = np.flatnonzero(facing & (li >= 0))
-    vis = cast(on)
-    lit_l = np.zeros(kl.size, np.int32)
-    np.put(lit_l, np.take(li, on), vis)
-    lit_l = lit_l.reshape(kl.shape)
-    cls = np.where(kl >= 0, 2 * kl + lit_l, -1)  # object and answer in one key: 2 gid + lit
-    known = np.full((hp, wp), -1, np.int8)
-    known[::2, ::2] = np.where(kl >= 0, lit_l, -1)
-    # Off-lattice pixels by their corners: (even, odd), (odd, even) and (odd, odd).
-    for ys, xs, corners in (
-        (slice(0, None, 2), slice(1, None, 2), ((0, 0), (0, 1))),
-        (slice(1, None, 2), slice(0, None, 2), ((0, 0), (1, 0))),
-        (slice(1, None, 2), slice(1, None, 2), ((0, 0), (0, 1), (1, 0), (1, 1))),
-    ):
-        k, r = key[ys, xs], rng[ys, xs]
-        sh = k.shape
-        c = [cls[dy:dy + sh[0], dx:dx + sh[1]] for dy, dx in corners]
-        ok = (c[0] >> 1) == k
-        mean = rl[:sh[0], :sh[1]].copy()
-        for (dy, dx), ci in zip(corners[1:], c[1:], strict=True):
-            ok &= ci == c[0]
-            mean += rl[dy:dy + sh[0], dx:dx + sh[1]]
-        # Range continuity: the corners' mean is the bilinear value at the cell midpoints.
-        mean *= np.float32(1 / len(corners))
-        mean -= r
-        np.abs(mean, out=mean)
-        ok &= mean <= np.float32(CONTINUITY_REL) * r
-        known[ys, xs] = np.where(ok, (c[0] & 1).astype(np.int8), np.int8(-1))
-    ans = np.take(known.ravel(), pp)
-    out[:] = ans == 1
-    todo = np.flatnonzero(facing & (ans < 0))
+    w, h = size
+    hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
+    pix = np.asarray(pix, np.int64)
+    key, rng, on = kernels.lattice_setup(pix, facing, gid.astype(np.int32, copy=False), t, w,
+                                         hp, wp)
+    out, todo = kernels.lattice_fill(pix, facing, key, rng, on, cast(on), w, hp, wp,
+                                     np.float32(CONTINUITY_REL))
     out[todo] = cast(todo)
-    out &= facing
+    return out
+
+
+@dataclass(frozen=True)
+class SunMap:
+    """One view's sun answers as images, for the other view of the stereo pair to reuse."""
+
+    key: np.ndarray
+    """(H*W,) int32 object index where the pixel faces the sun, else -1."""
+    answer: np.ndarray
+    """(H*W,) int8: 1 lit, 0 shadowed, -1 not facing the sun (or sky)."""
+    range: np.ndarray
+    """(H*W,) float32 range along the pixel's ray, metres."""
+    size: tuple[int, int]
+    """(W, H)."""
+    T_world_cam: np.ndarray
+    """(4, 4) the view's camera pose."""
+    K: np.ndarray
+    """(3, 3) its intrinsics (a pinhole camera: maps are only made without distortion)."""
+
+
+def sun_map(pix, facing, gid, t, lit, size, T_world_cam, K) -> SunMap:
+    """The SunMap of one view's hits (the arguments of ``sun_visible`` and its answer)."""
+    key, ans, rng = kernels.sun_map(np.asarray(pix, np.int64), facing,
+                                    gid.astype(np.int32, copy=False), t, lit,
+                                    size[0] * size[1])
+    return SunMap(key, ans, rng, size, np.asarray(T_world_cam, np.float64), np.asarray(K))
+
+
+def sun_visible_from(rc, other: SunMap, facing: np.ndarray, gid: np.ndarray, t: np.ndarray,
+                     p_w: np.ndarray, g: np.ndarray, sun: np.ndarray,
+                     nthreads: int) -> np.ndarray:
+    """``sun_visible`` for the second view of a stereo pair, from the first view's answers.
+
+    Sun visibility belongs to the surface point, not to the view.  Each facing hit is
+    projected into the other view and takes the answer of the four pixels around it
+    when they see its own object at its distance (``CONTINUITY_REL``) and agree; the
+    rest (occlusion edges, shadow edges, the image border) cast their own rays.  So a
+    shadow edge is as sharp as in the first view; what can differ is a feature under a
+    pixel wide there.
+    """
+    R_cw = np.ascontiguousarray(other.T_world_cam[:3, :3].T, np.float32)
+    o = other.T_world_cam[:3, 3].astype(np.float32)
+    K = other.K
+    w, h = other.size
+    out, todo = kernels.sun_from_other_view(
+        p_w, facing, gid.astype(np.int32, copy=False), other.key, other.answer, other.range,
+        w, h, R_cw, o, np.float32(K[0, 0]), np.float32(K[1, 1]), np.float32(K[0, 2]),
+        np.float32(K[1, 2]), np.float32(CONTINUITY_REL))
+    out[todo] = _unoccluded_at(rc, todo, p_w, g, t, sun, nthreads)
     return out

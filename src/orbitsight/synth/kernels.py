@@ -1,0 +1,503 @@
+"""Compiled per-pixel loops of the renderer (Numba).
+
+The renderer's NumPy form spent more time moving (N, 3) rows between
+temporaries than computing: a gather, a dot product, a sign flip and a scatter
+each read and wrote every hit pixel once more.  Each kernel here does one
+pass over the hit pixels of a view, with the same formulas as the NumPy
+functions it stands in for (``materials.shade`` is the reference of
+``shade_into``; tests compare them).  Work is single-threaded on purpose:
+generation runs one process per core.
+
+Kernels compile on first use and are cached on disk beside this module
+(``cache=True``), so only the first run after installation pays the compile time
+(a few seconds).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_JIT = {"cache": True, "nogil": True, "boundscheck": False}
+
+
+@numba.njit(**_JIT)
+def gather_hits(hi, t_hit, d_w, prim_all, gn_all, o):
+    """The hit pixels' ray data, in the order of ``hi``.
+
+    hi: (N,) int64 flat pixel indices of the hits; t_hit (P,), d_w (P, 3), prim_all (P,)
+    and gn_all (P, 3): the view's per-pixel ranges, unit ray directions, primitive ids and
+    face normals; o: (3,) camera centre.  Returns th (N,), dh (N, 3), prim (N,) int64,
+    g (N, 3) face normals turned towards the camera, g_dot_d (N,) (their cosine with the
+    ray, before turning) and p_w (N, 3) hit points, world frame.
+    """
+    n = hi.shape[0]
+    th = np.empty(n, np.float32)
+    dh = np.empty((n, 3), np.float32)
+    g = np.empty((n, 3), np.float32)
+    p_w = np.empty((n, 3), np.float32)
+    g_dot_d = np.empty(n, np.float32)
+    prim = np.empty(n, np.int64)
+    for i in range(n):
+        j = hi[i]
+        t = t_hit[j]
+        th[i] = t
+        prim[i] = prim_all[j]
+        c = np.float32(0.0)
+        for k in range(3):
+            dk = d_w[j, k]
+            dh[i, k] = dk
+            c += gn_all[j, k] * dk
+            p_w[i, k] = dk * t + o[k]
+        g_dot_d[i] = c
+        s = np.float32(-1.0) if c > 0 else np.float32(1.0)
+        for k in range(3):
+            g[i, k] = gn_all[j, k] * s
+    return th, dh, prim, g, g_dot_d, p_w
+
+
+@numba.njit(**_JIT)
+def smooth_normals(faces, vn, prim, uvs_all, hi, g_obj):
+    """Interpolated vertex normals (N, 3) of hits on triangles ``prim`` (N,), unit length,
+    on the same side as the hit face normals ``g_obj`` (N, 3).
+
+    faces: (F, 3) vertex indices; vn: (V, 3) vertex normals; uvs_all: (P, 2) barycentric
+    (u, v) of every pixel of the view, read at pixels ``hi`` (N,).
+    """
+    n = prim.shape[0]
+    out = np.empty((n, 3), np.float32)
+    for i in range(n):
+        f = prim[i]
+        u = uvs_all[hi[i], 0]
+        v = uvs_all[hi[i], 1]
+        w = np.float32(1.0) - u - v
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        s2 = np.float32(0.0)
+        side = np.float32(0.0)
+        for k in range(3):
+            x = w * vn[a, k] + u * vn[b, k] + v * vn[c, k]
+            out[i, k] = x
+            s2 += x * x
+            side += x * g_obj[i, k]
+        scale = np.float32(1.0) / (np.sqrt(s2) + np.float32(1e-12))
+        if side < 0:
+            scale = -scale
+        for k in range(3):
+            out[i, k] *= scale
+    return out
+
+
+@numba.njit(**_JIT)
+def view_terms(n_w, dh, g, sun, earth):
+    """Cosines of the shading: turns normals that face away from the camera, in place.
+
+    n_w, dh, g: (N, 3) unit shading normals, ray directions and face normals (towards
+    the camera), world frame; sun, earth: (3,) unit directions.  A shading normal
+    within 0.02 of facing away is tilted towards the camera until n.v = 0.02 (bumps and
+    smooth normals must not show a surface's back).  Returns n.v, n.sun, facing (the face
+    and the shading normal both towards the sun), v.sun (v = -d) and n.earth, each (N,).
+    """
+    m = n_w.shape[0]
+    ndv = np.empty(m, np.float32)
+    nds = np.empty(m, np.float32)
+    vds = np.empty(m, np.float32)
+    nde = np.empty(m, np.float32)
+    facing = np.empty(m, np.bool_)
+    lim = np.float32(0.02)
+    for i in range(m):
+        c = -(n_w[i, 0] * dh[i, 0] + n_w[i, 1] * dh[i, 1] + n_w[i, 2] * dh[i, 2])
+        if c < lim:
+            s2 = np.float32(0.0)
+            for k in range(3):
+                x = n_w[i, k] - (lim - c) * dh[i, k]
+                n_w[i, k] = x
+                s2 += x * x
+            inv = np.float32(1.0) / (np.sqrt(s2) + np.float32(1e-12))
+            for k in range(3):
+                n_w[i, k] *= inv
+            c = -(n_w[i, 0] * dh[i, 0] + n_w[i, 1] * dh[i, 1] + n_w[i, 2] * dh[i, 2])
+        ndv[i] = c
+        s = n_w[i, 0] * sun[0] + n_w[i, 1] * sun[1] + n_w[i, 2] * sun[2]
+        nds[i] = s
+        facing[i] = (g[i, 0] * sun[0] + g[i, 1] * sun[1] + g[i, 2] * sun[2] > 0) and s > 0
+        vds[i] = -(dh[i, 0] * sun[0] + dh[i, 1] * sun[1] + dh[i, 2] * sun[2])
+        nde[i] = n_w[i, 0] * earth[0] + n_w[i, 1] * earth[1] + n_w[i, 2] * earth[2]
+    return ndv, nds, facing, vds, nde
+
+
+@numba.njit(**_JIT)
+def shade_into(img, hi, diffuse, specular, shin, nds, ndv, vds, nde, lit, sun_rgb,
+               earth_rgb, ambient_rgb):
+    """``materials.shade`` written straight into rows ``hi`` (N,) of ``img`` (P, 3).
+
+    Blinn-Phong with an energy-normalised lobe, ambient and Earth-shine; the same
+    arguments as ``materials.shade``, the light's colours as (3,) float32 arrays.
+    """
+    norm = np.float32(1.0 / (8.0 * np.pi))
+    for i in range(hi.shape[0]):
+        cos_sun = max(nds[i], np.float32(0.0))
+        if not lit[i]:
+            cos_sun = np.float32(0.0)
+        e = max(nde[i], np.float32(0.0))
+        lobe = np.float32(0.0)
+        if cos_sun > 0:  # no sun, no highlight: skip the lobe's exp and log
+            h = np.sqrt(max(vds[i] * np.float32(2.0) + np.float32(2.0), np.float32(1e-6)))
+            ndh = min(max((ndv[i] + nds[i]) / h, np.float32(1e-6)), np.float32(1.0))
+            lobe = np.exp(np.log(ndh) * shin[i]) * (shin[i] + np.float32(8.0)) * cos_sun * norm
+        j = hi[i]
+        for c in range(3):
+            d = cos_sun * sun_rgb[c] + e * earth_rgb[c] + ambient_rgb[c]
+            img[j, c] = d * diffuse[i, c] + lobe * specular[i, c] * sun_rgb[c]
+
+
+@numba.njit(**_JIT)
+def primary_rays(d_cam, R, o):
+    """Rays (P, 6) float32 (origin, direction) of a view and the world directions (P, 3).
+
+    d_cam: (P, 3) unit pixel rays, camera frame; R: (3, 3) camera-to-world rotation;
+    o: (3,) camera centre, world frame.
+    """
+    n = d_cam.shape[0]
+    rays = np.empty((n, 6), np.float32)
+    d_w = np.empty((n, 3), np.float32)
+    for i in range(n):
+        x, y, z = d_cam[i, 0], d_cam[i, 1], d_cam[i, 2]
+        for k in range(3):
+            d = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
+            d_w[i, k] = d
+            rays[i, k] = o[k]
+            rays[i, 3 + k] = d
+    return rays, d_w
+
+
+@numba.njit(**_JIT)
+def shadow_rays(idx, p_w, g, t, sun, eps, per_metre):
+    """Shadow rays (M, 6) float32 from hits ``idx`` (M,) towards the sun.
+
+    Each starts above its surface point p_w along the face normal g by ``eps`` plus
+    ``per_metre`` times its range t (float32 rounding grows with range).
+    """
+    m = idx.shape[0]
+    rays = np.empty((m, 6), np.float32)
+    for r in range(m):
+        i = idx[r]
+        off = eps + per_metre * t[i]
+        for k in range(3):
+            rays[r, k] = p_w[i, k] + g[i, k] * off
+            rays[r, 3 + k] = sun[k]
+    return rays
+
+
+@numba.njit(**_JIT)
+def sensor_srgb(e, noise, read_var, lut_scale, lut):
+    """Noisy exposure to sRGB bytes: ``lut[e' * lut_scale + 0.5]`` with
+    ``e' = e + sqrt(e + read_var) * noise`` and e clamped at 0 first.
+
+    e: (H, W, 3) float32 exposure in electrons; noise: (H, W, 3) float32 standard normal;
+    read_var: read noise variance (electrons^2); lut: (L,) uint8 sRGB table; the index is
+    clipped into the table.  ``render.to_srgb8`` is the same lookup.
+    """
+    h, w, c = e.shape
+    out = np.empty((h, w, c), np.uint8)
+    top = np.float32(lut.shape[0] - 1)
+    for y in range(h):
+        for x in range(w):
+            for k in range(c):
+                v = max(e[y, x, k], np.float32(0.0))
+                v += np.sqrt(v + read_var) * noise[y, x, k]
+                q = v * lut_scale + np.float32(0.5)
+                q = min(max(q, np.float32(0.0)), top)
+                out[y, x, k] = lut[int(q)]
+    return out
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel for the argument types the renderer passes.
+
+    Called when the renderer is imported, so generation's helper processes, forked
+    from a server that imported it, start with the machine code in memory.
+    """
+    f4, i8 = np.float32, np.int64
+    hi = np.zeros(1, i8)
+    v3 = np.zeros((1, 3), f4)
+    one = np.zeros(1, f4)
+    gather_hits(hi, one, v3, np.zeros(1, np.uint32), v3, np.zeros(3, f4))
+    smooth_normals(np.zeros((1, 3), np.uint32), np.ones((1, 3), f4), hi, np.zeros((1, 2), f4),
+                   hi, v3)
+    analytic_normals(np.zeros((1, 9), f4), np.zeros(1, np.int32), hi, v3, v3, True)
+    view_terms(v3.copy(), v3, v3, np.zeros(3, f4), np.zeros(3, f4))
+    shade_into(v3.copy(), hi, v3, v3, one, one, one, one, one, np.zeros(1, np.bool_),
+               np.zeros(3, f4), np.zeros(3, f4), np.zeros(3, f4))
+    primary_rays(v3, np.eye(3, dtype=f4), np.zeros(3, f4))
+    shadow_rays(hi, v3, v3, one, np.zeros(3, f4), f4(0), f4(0))
+    sensor_srgb(np.zeros((1, 1, 3), f4), np.zeros((1, 1, 3), f4), f4(0), f4(1),
+                np.zeros(4, np.uint8))
+    facing = np.ones(1, np.bool_)
+    key, rng, on = lattice_setup(hi, facing, np.zeros(1, np.int32), one, 1, 3, 3)
+    lattice_fill(hi, facing, key, rng, on, np.ones(len(on), np.bool_), 1, 3, 3, f4(0.005))
+    key, ans, rng = sun_map(hi, facing, np.zeros(1, np.int32), one, facing, 4)
+    sun_from_other_view(v3, facing, np.zeros(1, np.int32), key, ans, rng, 2, 2,
+                        np.eye(3, dtype=f4), np.zeros(3, f4), f4(1), f4(1), f4(0), f4(0),
+                        f4(0.005))
+
+
+@numba.njit(**_JIT)
+def analytic_normals(shapes, face_part, prim, p_obj, g_obj, towards_g):
+    """Shading normals (N, 3) of hits on catalog primitives, object frame.
+
+    shapes: (P, 9) per part (``scene.part_shapes``); face_part: (F,) part of each
+    triangle; prim: (N,) hit triangles; p_obj, g_obj: (N, 3) hit points and face
+    normals.  Cylinder sides radial, sphere radial, cone sides analytic; boxes, caps
+    and cone bases keep the face normal; cap or side is decided by the hit face's
+    normal (what the ray hit).  ``towards_g``: turn each normal to g's side (sheets,
+    back faces).
+    """
+    n = prim.shape[0]
+    out = np.empty((n, 3), np.float32)
+    for i in range(n):
+        s = face_part[prim[i]]
+        kind = int(shapes[s, 0])
+        for k in range(3):
+            out[i, k] = g_obj[i, k]
+        if kind != 0:
+            d0 = p_obj[i, 0] - shapes[s, 1]
+            d1 = p_obj[i, 1] - shapes[s, 2]
+            d2 = p_obj[i, 2] - shapes[s, 3]
+            if kind == 2:
+                r = max(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), np.float32(1e-9))
+                out[i, 0], out[i, 1], out[i, 2] = d0 / r, d1 / r, d2 / r
+            else:
+                a0, a1, a2 = shapes[s, 4], shapes[s, 5], shapes[s, 6]
+                thr = np.float32(0.5) * (np.float32(1.0) + shapes[s, 8]) if kind == 3 \
+                    else np.float32(0.5)
+                if abs(g_obj[i, 0] * a0 + g_obj[i, 1] * a1 + g_obj[i, 2] * a2) < thr:
+                    along = d0 * a0 + d1 * a1 + d2 * a2
+                    r0, r1, r2 = d0 - along * a0, d1 - along * a1, d2 - along * a2
+                    rho = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                    if rho > 1e-9:
+                        r0, r1, r2 = r0 / rho, r1 / rho, r2 / rho
+                        if kind == 1:
+                            out[i, 0], out[i, 1], out[i, 2] = r0, r1, r2
+                        else:
+                            h, q = shapes[s, 7], shapes[s, 8]
+                            out[i, 0] = h * r0 - q * a0
+                            out[i, 1] = h * r1 - q * a1
+                            out[i, 2] = h * r2 - q * a2
+        if towards_g and (out[i, 0] * g_obj[i, 0] + out[i, 1] * g_obj[i, 1]
+                          + out[i, 2] * g_obj[i, 2]) < 0:
+            for k in range(3):
+                out[i, k] = -out[i, k]
+    return out
+
+
+@numba.njit(**_JIT)
+def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, shininess_of,
+                     worn_of, metal_of, wear_map, inv_texel, brush, metal_gain):
+    """Per-pixel diffuse (N, 3), specular (N, 3) and shininess (N,) of material ids
+    ``mat_idx`` (N,), with the wear texture on worn materials (``materials.wear``).
+
+    The *_of arrays are the material table (per material id); wear_map: (S, S, 2)
+    float32 tile (fine detail, coarse offsets), sampled tri-planarly in the object frame
+    (p_obj, n_obj: (N, 3)) with bilinear interpolation and wrapping; inv_texel: texels
+    per metre; brush: metal's compression of the first axis; metal_gain: metal's
+    scaling of the offsets.  The finest octave fades out over pixel footprints
+    (N,) of 4 to 8 texels.
+    """
+    n = mat_idx.shape[0]
+    diffuse = np.empty((n, 3), np.float32)
+    specular = np.empty((n, 3), np.float32)
+    shin = np.empty(n, np.float32)
+    size = wear_map.shape[0]
+    fsize = np.float32(size)
+    inv_size = np.float32(1.0) / fsize
+    fade = -inv_texel / np.float32(4.0)
+    one = np.float32(1.0)
+    for i in range(n):
+        m = mat_idx[i]
+        shin[i] = shininess_of[m]
+        f = one
+        if worn_of[m]:
+            ax, ay, az = abs(n_obj[i, 0]), abs(n_obj[i, 1]), abs(n_obj[i, 2])
+            if az >= ax and az >= ay:
+                k = 0
+            elif ax >= ay:
+                k = 1
+            else:
+                k = 2
+            u = p_obj[i, k] * inv_texel
+            v = p_obj[i, (k + 1) % 3] * inv_texel
+            if metal_of[m]:
+                u *= brush
+            u -= np.floor(u * inv_size) * fsize
+            v -= np.floor(v * inv_size) * fsize
+            x0f, y0f = np.floor(u), np.floor(v)
+            fx, fy = u - x0f, v - y0f
+            x0, y0 = int(x0f) % size, int(y0f) % size
+            x1, y1 = (x0 + 1) % size, (y0 + 1) % size
+            w00, w01 = (one - fx) * (one - fy), fx * (one - fy)
+            w10, w11 = (one - fx) * fy, fx * fy
+            fine = (w00 * wear_map[y0, x0, 0] + w01 * wear_map[y0, x1, 0]
+                    + w10 * wear_map[y1, x0, 0] + w11 * wear_map[y1, x1, 0])
+            coarse = (w00 * wear_map[y0, x0, 1] + w01 * wear_map[y0, x1, 1]
+                      + w10 * wear_map[y1, x0, 1] + w11 * wear_map[y1, x1, 1])
+            w = min(max(footprint[i] * fade + np.float32(2.0), np.float32(0.0)), one)
+            f = w * fine + coarse + one
+            if metal_of[m]:
+                f = (f - one) * metal_gain + one
+        for c in range(3):
+            diffuse[i, c] = diffuse_of[m, c] * f
+            s = specular_of[m, c]
+            if worn_of[m] and metal_of[m]:
+                s *= np.float32(0.6) + np.float32(0.4) * f
+            specular[i, c] = s
+    return diffuse, specular, shin
+
+
+@numba.njit(**_JIT)
+def _agree(key, answer, rng, qs, nc, k, r, rel):
+    """(ok, answer): the pixels ``qs[:nc]`` all see object ``k`` and give one answer, and
+    their mean range is within ``rel`` of ``r``."""
+    first = answer[qs[0]]
+    mean = np.float32(0.0)
+    for c in range(nc):
+        if key[qs[c]] != k or answer[qs[c]] != first:
+            return False, first
+        mean += rng[qs[c]]
+    mean /= np.float32(nc)
+    return abs(mean - r) <= rel * r, first
+
+
+@numba.njit(**_JIT)
+def lattice_setup(pix, facing, gid, t, w, hp, wp):
+    """First half of ``shadows.sun_visible``: the padded key and range images and the
+    hits on the lattice that face the sun (the shadow rays to cast first).
+
+    pix: (N,) flat pixel of each hit (row-major, image width w); facing, gid, t: (N,)
+    whether it faces the sun, its object index and its range.  Returns key (hp * wp,)
+    int32 (object index where the pixel faces the sun, else -1), rng (hp * wp,) float32
+    and the indices (M,) int64 of the facing hits at even (row, column).
+    """
+    key = np.full(hp * wp, -1, np.int32)
+    rng = np.zeros(hp * wp, np.float32)
+    m = 0
+    for i in range(pix.shape[0]):
+        y, x = pix[i] // w, pix[i] % w
+        q = y * wp + x
+        rng[q] = t[i]
+        if facing[i]:
+            key[q] = gid[i]
+            if ((y | x) & 1) == 0:
+                m += 1
+    on = np.empty(m, np.int64)
+    m = 0
+    for i in range(pix.shape[0]):
+        y, x = pix[i] // w, pix[i] % w
+        if facing[i] and ((y | x) & 1) == 0:
+            on[m] = i
+            m += 1
+    return key, rng, on
+
+
+@numba.njit(**_JIT)
+def lattice_fill(pix, facing, key, rng, on, vis, w, hp, wp, rel):
+    """Second half of ``shadows.sun_visible``: answers from the lattice.
+
+    on, vis: the lattice hits cast and their answers.  A facing hit off the lattice
+    takes its cell's answer when its 2 or 4 corners lie on its own object, all agree,
+    and their mean range is within ``rel`` of its own; returns (N,) bool sun
+    visibility (False where not facing) and the indices of the hits left to cast.
+    """
+    lit = np.full(hp * wp, -1, np.int8)
+    for r in range(on.shape[0]):
+        y, x = pix[on[r]] // w, pix[on[r]] % w
+        lit[y * wp + x] = 1 if vis[r] else 0
+    n = pix.shape[0]
+    out = np.zeros(n, np.bool_)
+    todo = np.empty(n, np.int64)
+    nt = 0
+    qs = np.empty(4, np.int64)
+    for i in range(n):
+        if not facing[i]:
+            continue
+        y, x = pix[i] // w, pix[i] % w
+        q = y * wp + x
+        oy, ox = y & 1, x & 1
+        if oy == 0 and ox == 0:
+            out[i] = lit[q] == 1
+            continue
+        # The cell's corners: left and right, above and below, or all four.
+        if oy and ox:
+            nc = 4
+            qs[0], qs[1] = q - wp - 1, q - wp + 1
+            qs[2], qs[3] = q + wp - 1, q + wp + 1
+        elif oy:
+            nc = 2
+            qs[0], qs[1] = q - wp, q + wp
+        else:
+            nc = 2
+            qs[0], qs[1] = q - 1, q + 1
+        ok, first = _agree(key, lit, rng, qs, nc, key[q], rng[q], rel)
+        if ok:
+            out[i] = first == 1
+        else:
+            todo[nt] = i
+            nt += 1
+    return out, todo[:nt]
+
+
+@numba.njit(**_JIT)
+def sun_map(pix, facing, gid, t, lit, size_px):
+    """The sun state of one view as images (P,): object index where the hit faces the sun
+    (else -1), its answer (1 lit, 0 shadowed, -1 none) and its range."""
+    key = np.full(size_px, -1, np.int32)
+    ans = np.full(size_px, -1, np.int8)
+    rng = np.zeros(size_px, np.float32)
+    for i in range(pix.shape[0]):
+        q = pix[i]
+        rng[q] = t[i]
+        if facing[i]:
+            key[q] = gid[i]
+            ans[q] = 1 if lit[i] else 0
+    return key, ans, rng
+
+
+@numba.njit(**_JIT)
+def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, cx, cy, rel):
+    """Sun visibility of a view's hits (N,) from another view's answers (``sun_map``).
+
+    Each facing hit p_w (N, 3), world frame, is projected into the other (pinhole)
+    camera: rotation R_cw (3, 3) world to camera, centre o (3,), focal lengths and
+    principal point in pixels.  It takes the answer of the four pixels around its
+    projection when they all see its own object, all agree, and their mean range is
+    within ``rel`` of its distance from that camera.  Returns (N,) bool visibility
+    (False where not facing) and the indices of the facing hits left to cast.
+    """
+    n = p_w.shape[0]
+    out = np.zeros(n, np.bool_)
+    todo = np.empty(n, np.int64)
+    qs = np.empty(4, np.int64)
+    nt = 0
+    for i in range(n):
+        if not facing[i]:
+            continue
+        d0, d1, d2 = p_w[i, 0] - o[0], p_w[i, 1] - o[1], p_w[i, 2] - o[2]
+        z = R_cw[2, 0] * d0 + R_cw[2, 1] * d1 + R_cw[2, 2] * d2
+        ok = z > 1e-6
+        if ok:
+            x = R_cw[0, 0] * d0 + R_cw[0, 1] * d1 + R_cw[0, 2] * d2
+            y = R_cw[1, 0] * d0 + R_cw[1, 1] * d1 + R_cw[1, 2] * d2
+            u = fx * x / z + cx
+            v = fy * y / z + cy
+            ok = u >= 0 and v >= 0 and u < w - 1 and v < h - 1
+        first = np.int8(-1)
+        if ok:
+            q = int(v) * w + int(u)
+            qs[0], qs[1], qs[2], qs[3] = q, q + 1, q + w, q + w + 1
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            ok, first = _agree(key, ans, rng, qs, 4, gid[i], dist, rel)
+        if ok:
+            out[i] = first == 1
+        else:
+            todo[nt] = i
+            nt += 1
+    return out, todo[:nt]
