@@ -322,16 +322,21 @@ def _manifest(opts: GenerateOptions, seed: int) -> dict:
     return {"generator": "orbitsight", "version": __version__, "seed": seed, "options": keep}
 
 
-def generate_recording(out: Path, seed: int, opts: GenerateOptions,
-                       helpers: _Helpers | None = None) -> Path:
-    """Make one recording at ``out``; resumes a matching ``.partial`` folder.
+@dataclass
+class _Recording:
+    """One recording being made: where, from which seed, and the frames still to render."""
 
-    ``helpers``: helper processes to share the frames with (``generate`` keeps one set
-    for all its recordings); None starts ``opts.workers - 1`` for this recording.
-    """
-    from orbitsight.synth.groundtruth import scene_description
-    from orbitsight.synth.scene import sample_scene
+    out: Path
+    seed: int
+    partial: Path
+    """The hidden ``.NAME.partial`` folder it is built in."""
+    rig: Rig
+    todo: list[int]
+    manifest: dict
 
+
+def _prepare(out: Path, seed: int, opts: GenerateOptions) -> _Recording:
+    """Set up (or resume) the ``.partial`` folder of the recording at ``out``."""
     out = Path(out)
     if out.exists() and not opts.overwrite:
         raise OrbitsightError(f"{out}: already exists (pass --overwrite to replace it)")
@@ -347,39 +352,40 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions,
             shutil.rmtree(partial)
     partial.mkdir(parents=True, exist_ok=True)
     write_json_atomic(mpath, manifest, indent=2)
+    todo = [f for f in range(opts.frames) if not _frame_done(partial, f)]
+    return _Recording(out, seed, partial, make_rig(opts, seed), todo, manifest)
 
-    rig = make_rig(opts, seed)
-    scene = sample_scene(seed, _scene_config(opts), opts.frames, rig)
-    todo = [
-        f for f in range(opts.frames)
-        if not (partial / "gt" / "frames" / frame_name(f).replace(".png", ".json")).exists()
-    ]
-    bar = tqdm(total=opts.frames, initial=opts.frames - len(todo), unit="frame",
-               desc=out.name, disable=not opts.progress, file=sys.stderr)
-    try:
-        if opts.workers == 1 or len(todo) <= 1:
-            _init_worker(scene, rig, str(partial), opts.depth)
-            for f in todo:
-                _render_one(f)
-                bar.update()
-        else:
-            _render_parallel(scene, rig, partial, opts, todo, bar, helpers)
-    finally:
-        bar.close()
 
+def _frame_done(partial: Path, frame: int) -> bool:
+    """A frame is done once its ground-truth JSON exists (it is written last)."""
+    return (partial / "gt" / "frames" / frame_name(frame).replace(".png", ".json")).exists()
+
+
+def _sample(rec: _Recording, opts: GenerateOptions):
+    from orbitsight.synth.scene import sample_scene
+
+    return sample_scene(rec.seed, _scene_config(opts), opts.frames, rec.rig)
+
+
+def _finish(rec: _Recording, scene, opts: GenerateOptions) -> Path:
+    """Telemetry, the COCO file and scene.json of a recording whose frames are all
+    written; then the ``.partial`` folder takes the recording's place."""
+    from orbitsight.synth.groundtruth import scene_description
+
+    partial, out = rec.partial, rec.out
     records = read_frame_records(partial)
     with open(partial / "telemetry.jsonl.tmp", "w") as fh:
-        for rec in records:
-            fh.write(json.dumps({"frame": rec["frame"], "time": rec["time"],
-                                 "T_world_cam": rec["T_world_cam"]}) + "\n")
+        for r in records:
+            fh.write(json.dumps({"frame": r["frame"], "time": r["time"],
+                                 "T_world_cam": r["T_world_cam"]}) + "\n")
     (partial / "telemetry.jsonl.tmp").replace(partial / "telemetry.jsonl")
-    write_json_atomic(partial / "gt" / "coco.json", build_coco(records, rig.image_size))
+    write_json_atomic(partial / "gt" / "coco.json", build_coco(records, rec.rig.image_size))
     desc = scene_description(scene, partial / "gt")
-    desc.update(seed=seed, frames=opts.frames, gt_depth_scale=GT_DEPTH_SCALE,
-                generator=manifest)
+    desc.update(seed=rec.seed, frames=opts.frames, gt_depth_scale=GT_DEPTH_SCALE,
+                generator=rec.manifest)
     write_json_atomic(partial / "gt" / "scene.json", desc, indent=2)
-    rig.save(partial / "rig.json")
-    mpath.unlink()
+    rec.rig.save(partial / "rig.json")
+    (partial / "generation.json").unlink()
 
     if out.exists():
         trash = out.parent / f".{out.name}.old"
@@ -390,6 +396,135 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions,
     else:
         partial.rename(out)
     return out
+
+
+def generate_recording(out: Path, seed: int, opts: GenerateOptions,
+                       helpers: _Helpers | None = None) -> Path:
+    """Make one recording at ``out``; resumes a matching ``.partial`` folder.
+
+    ``helpers``: helper processes to share the frames with; None starts
+    ``opts.workers - 1`` for this recording.
+    """
+    rec = _prepare(out, seed, opts)
+    scene = _sample(rec, opts)
+    bar = tqdm(total=opts.frames, initial=opts.frames - len(rec.todo), unit="frame",
+               desc=rec.out.name, disable=not opts.progress, file=sys.stderr)
+    try:
+        if opts.workers == 1 or len(rec.todo) <= 1:
+            _init_worker(scene, rec.rig, str(rec.partial), opts.depth)
+            for f in rec.todo:
+                _render_one(f)
+                bar.update()
+        else:
+            _render_parallel(scene, rec.rig, rec.partial, opts, rec.todo, bar, helpers)
+    finally:
+        bar.close()
+    return _finish(rec, scene, opts)
+
+
+_SCENES: dict[int, object] = {}
+"""Scenes of a dataset run sampled in this process, by recording index (the latest few)."""
+
+
+def _dataset_scene(r: int, seed: int, rig: Rig, opts: GenerateOptions):
+    """Recording r's scene, sampled here on first use: the seed fixes it, so every
+    process that renders frames of r gets the same scene without receiving it."""
+    if r not in _SCENES:
+        from orbitsight.synth.scene import sample_scene
+
+        for old in sorted(_SCENES)[:-2]:
+            del _SCENES[old]
+        _SCENES[r] = sample_scene(seed, _scene_config(opts), opts.frames, rig)
+    return _SCENES[r]
+
+
+def _render_work(work: list[tuple[int, int]], specs: list[tuple[str, int, Rig]],
+                 opts: GenerateOptions, after_frame=None) -> int:
+    """Render the (recording, frame) items of ``work`` this process draws from the
+    shared counter; ``specs[r]`` = (partial folder, seed, rig) of recording r."""
+    nxt, done = _W["shared"]
+    n = 0
+    while True:
+        with nxt.get_lock():
+            i = nxt.value
+            nxt.value = i + 1
+        if i >= len(work):
+            return n
+        r, f = work[i]
+        root, seed, rig = specs[r]
+        _W.update(scene=_dataset_scene(r, seed, rig, opts), rig=rig, root=Path(root),
+                  depth=opts.depth)
+        _render_one(f)
+        with done.get_lock():
+            done.value += 1
+        n += 1
+        if after_frame is not None:
+            after_frame()
+
+
+def _dataset_task(work, specs, opts) -> int:
+    """A helper's share of a dataset run."""
+    return _render_work(work, specs, opts)
+
+
+def _render_dataset(recs: list[_Recording], opts: GenerateOptions, helpers: _Helpers,
+                    bar) -> None:
+    """Make several recordings as one stream of frames shared by this process and the
+    helpers, so no process waits at a recording's end while another finishes it.
+
+    Each process samples the scenes it renders frames of (a scene is a function of its
+    seed).  This process finishes each recording (``_finish``), in order, as soon as
+    all of its frames are on disk.
+    """
+    from orbitsight.synth import render
+
+    work = [(r, f) for r, rec in enumerate(recs) for f in rec.todo]
+    specs = [(str(rec.partial), rec.seed, rec.rig) for rec in recs]
+    pending = list(range(len(recs)))
+    nxt, done = helpers.shared
+    nxt.value, done.value = 0, 0
+    shown = [0]
+    jobs: list = []
+    dispatch = threading.Thread(target=lambda: jobs.extend(
+        helpers.pool().apply_async(_dataset_task, (work, specs, opts))
+        for _ in range(helpers.n)), daemon=True)
+
+    def finish_ready(wait: bool = False):
+        while pending and (wait or all(_frame_done(recs[pending[0]].partial, f)
+                                       for f in range(opts.frames))):
+            r = pending.pop(0)
+            _finish(recs[r], _dataset_scene(r, recs[r].seed, recs[r].rig, opts), opts)
+
+    def after_frame():
+        n = done.value
+        bar.update(n - shown[0])
+        shown[0] = n
+        for job in list(jobs):
+            if job.ready() and not job.successful():
+                job.get()  # a helper failed: raise its error now
+        finish_ready()
+
+    saved = render.NTHREADS, dict(_W)
+    try:
+        dispatch.start()
+        _W["shared"] = helpers.shared
+        render.NTHREADS = helpers.ray_threads
+        _render_work(work, specs, opts, after_frame)
+        dispatch.join()
+        helpers.pool()  # re-raises a failed start
+        for job in jobs:
+            while not job.ready():
+                job.wait(0.05)
+                after_frame()
+            job.get()
+        after_frame()
+        finish_ready(wait=True)  # every frame is written now
+    finally:
+        render.NTHREADS = saved[0]
+        _W.clear()
+        _W.update(saved[1])
+        _SCENES.clear()
+        dispatch.join()
 
 
 def generate(out: str | Path, opts: GenerateOptions) -> list[Path]:
@@ -409,12 +544,21 @@ def _generate(out: Path, opts: GenerateOptions, helpers: _Helpers | None) -> lis
         return [generate_recording(out, opts.seed, opts, helpers)]
     out.mkdir(parents=True, exist_ok=True)
     i, n = opts.shard
-    made = []
-    for s in range(i, opts.scenes, n):
-        path = out / f"scene_{s:05d}"
-        if path.exists() and not opts.overwrite:
-            made.append(path)  # finished by an earlier run: resuming a dataset skips it
-            continue
-        made.append(generate_recording(path, scene_seed(opts.seed, s, opts.scenes), opts,
-                                       helpers))
-    return made
+    paths = [out / f"scene_{s:05d}" for s in range(i, opts.scenes, n)]
+    seeds = [scene_seed(opts.seed, s, opts.scenes) for s in range(i, opts.scenes, n)]
+    # Finished by an earlier run: resuming a dataset skips them.
+    todo = [(p, sd) for p, sd in zip(paths, seeds, strict=True)
+            if opts.overwrite or not p.exists()]
+    if helpers is None:
+        for path, seed in todo:
+            generate_recording(path, seed, opts)
+        return paths
+    recs = [_prepare(path, seed, opts) for path, seed in todo]
+    bar = tqdm(total=len(recs) * opts.frames,
+               initial=sum(opts.frames - len(r.todo) for r in recs), unit="frame",
+               desc=out.name, disable=not opts.progress, file=sys.stderr)
+    try:
+        _render_dataset(recs, opts, helpers, bar)
+    finally:
+        bar.close()
+    return paths

@@ -233,8 +233,8 @@ def warm_up() -> None:
     sensor_srgb(np.zeros((1, 1, 3), f4), np.zeros((1, 1, 3), f4), f4(0), f4(1),
                 np.zeros(4, np.uint8))
     facing = np.ones(1, np.bool_)
-    key, rng, on = lattice_setup(hi, facing, np.zeros(1, np.int32), one, 1, 3, 3)
-    lattice_fill(hi, facing, key, rng, on, np.ones(len(on), np.bool_), 1, 3, 3, f4(0.005))
+    key, rng, on = lattice_setup(hi, hi, facing, np.zeros(1, np.int32), one, 3, 3)
+    lattice_fill(hi, hi, facing, key, rng, on, np.ones(len(on), np.bool_), 3, 3, f4(0.005))
     key, ans, rng = sun_map(hi, facing, np.zeros(1, np.int32), one, facing, 4)
     sun_from_other_view(v3, facing, np.zeros(1, np.int32), key, ans, rng, 2, 2,
                         np.eye(3, dtype=f4), np.zeros(3, f4), f4(1), f4(1), f4(0), f4(0),
@@ -325,15 +325,22 @@ def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, 
             else:
                 k = 2
             u = p_obj[i, k] * inv_texel
-            v = p_obj[i, (k + 1) % 3] * inv_texel
+            v = p_obj[i, k + 1 if k < 2 else 0] * inv_texel
             if metal_of[m]:
                 u *= brush
             u -= np.floor(u * inv_size) * fsize
             v -= np.floor(v * inv_size) * fsize
             x0f, y0f = np.floor(u), np.floor(v)
             fx, fy = u - x0f, v - y0f
-            x0, y0 = int(x0f) % size, int(y0f) % size
-            x1, y1 = (x0 + 1) % size, (y0 + 1) % size
+            # u, v lie in [0, size] after the wrap (size itself by rounding): no modulo,
+            # whose integer division would cost more than the rest of the lookup.
+            x0, y0 = int(x0f), int(y0f)
+            if x0 >= size:
+                x0 -= size
+            if y0 >= size:
+                y0 -= size
+            x1 = x0 + 1 if x0 + 1 < size else 0
+            y1 = y0 + 1 if y0 + 1 < size else 0
             w00, w01 = (one - fx) * (one - fy), fx * (one - fy)
             w10, w11 = (one - fx) * fy, fx * fy
             fine = (w00 * wear_map[y0, x0, 0] + w01 * wear_map[y0, x1, 0]
@@ -368,11 +375,11 @@ def _agree(key, answer, rng, qs, nc, k, r, rel):
 
 
 @numba.njit(**_JIT)
-def lattice_setup(pix, facing, gid, t, w, hp, wp):
+def lattice_setup(py, px, facing, gid, t, hp, wp):
     """First half of ``shadows.sun_visible``: the padded key and range images and the
     hits on the lattice that face the sun (the shadow rays to cast first).
 
-    pix: (N,) flat pixel of each hit (row-major, image width w); facing, gid, t: (N,)
+    py, px: (N,) row and column of each hit's pixel; facing, gid, t: (N,)
     whether it faces the sun, its object index and its range.  Returns key (hp * wp,)
     int32 (object index where the pixel faces the sun, else -1), rng (hp * wp,) float32
     and the indices (M,) int64 of the facing hits at even (row, column).
@@ -380,8 +387,8 @@ def lattice_setup(pix, facing, gid, t, w, hp, wp):
     key = np.full(hp * wp, -1, np.int32)
     rng = np.zeros(hp * wp, np.float32)
     m = 0
-    for i in range(pix.shape[0]):
-        y, x = pix[i] // w, pix[i] % w
+    for i in range(py.shape[0]):
+        y, x = py[i], px[i]
         q = y * wp + x
         rng[q] = t[i]
         if facing[i]:
@@ -390,8 +397,8 @@ def lattice_setup(pix, facing, gid, t, w, hp, wp):
                 m += 1
     on = np.empty(m, np.int64)
     m = 0
-    for i in range(pix.shape[0]):
-        y, x = pix[i] // w, pix[i] % w
+    for i in range(py.shape[0]):
+        y, x = py[i], px[i]
         if facing[i] and ((y | x) & 1) == 0:
             on[m] = i
             m += 1
@@ -399,7 +406,7 @@ def lattice_setup(pix, facing, gid, t, w, hp, wp):
 
 
 @numba.njit(**_JIT)
-def lattice_fill(pix, facing, key, rng, on, vis, w, hp, wp, rel):
+def lattice_fill(py, px, facing, key, rng, on, vis, hp, wp, rel):
     """Second half of ``shadows.sun_visible``: answers from the lattice.
 
     on, vis: the lattice hits cast and their answers.  A facing hit off the lattice
@@ -409,9 +416,8 @@ def lattice_fill(pix, facing, key, rng, on, vis, w, hp, wp, rel):
     """
     lit = np.full(hp * wp, -1, np.int8)
     for r in range(on.shape[0]):
-        y, x = pix[on[r]] // w, pix[on[r]] % w
-        lit[y * wp + x] = 1 if vis[r] else 0
-    n = pix.shape[0]
+        lit[py[on[r]] * wp + px[on[r]]] = 1 if vis[r] else 0
+    n = py.shape[0]
     out = np.zeros(n, np.bool_)
     todo = np.empty(n, np.int64)
     nt = 0
@@ -419,7 +425,7 @@ def lattice_fill(pix, facing, key, rng, on, vis, w, hp, wp, rel):
     for i in range(n):
         if not facing[i]:
             continue
-        y, x = pix[i] // w, pix[i] % w
+        y, x = py[i], px[i]
         q = y * wp + x
         oy, ox = y & 1, x & 1
         if oy == 0 and ox == 0:
@@ -486,8 +492,9 @@ def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, 
         if ok:
             x = R_cw[0, 0] * d0 + R_cw[0, 1] * d1 + R_cw[0, 2] * d2
             y = R_cw[1, 0] * d0 + R_cw[1, 1] * d1 + R_cw[1, 2] * d2
-            u = fx * x / z + cx
-            v = fy * y / z + cy
+            iz = np.float32(1.0) / z
+            u = fx * x * iz + cx
+            v = fy * y * iz + cy
             ok = u >= 0 and v >= 0 and u < w - 1 and v < h - 1
         first = np.int8(-1)
         if ok:

@@ -84,10 +84,10 @@ def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.
         return out
     w, h = size
     hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
-    pix = np.asarray(pix, np.int64)
-    key, rng, on = kernels.lattice_setup(pix, facing, gid.astype(np.int32, copy=False), t, w,
+    py, px = np.divmod(np.asarray(pix, np.int64), w)
+    key, rng, on = kernels.lattice_setup(py, px, facing, gid.astype(np.int32, copy=False), t,
                                          hp, wp)
-    out, todo = kernels.lattice_fill(pix, facing, key, rng, on, cast(on), w, hp, wp,
+    out, todo = kernels.lattice_fill(py, px, facing, key, rng, on, cast(on), hp, wp,
                                      np.float32(CONTINUITY_REL))
     out[todo] = cast(todo)
     return out
