@@ -152,26 +152,31 @@ def _worker_env():
                 os.environ[k] = v
 
 
-def _render_shared(todo: list[int], on_frame=None) -> int:
-    """Render ``todo[i]`` for every i this process draws from the shared counter.
+def _draw(n: int, render_item, after_item=None) -> int:
+    """Call ``render_item(i)`` for every i < n this process draws from the shared counter.
 
-    Draws until the list is used up, so fast and slow processes share the frames out
-    by themselves; returns how many this process rendered.
+    Draws until the items are used up, so fast and slow processes share the work out
+    by themselves; returns how many items this process rendered.
     """
     nxt, done = _W["shared"]
-    n = 0
+    k = 0
     while True:
         with nxt.get_lock():
             i = nxt.value
             nxt.value = i + 1
-        if i >= len(todo):
-            return n
-        _render_one(todo[i])
+        if i >= n:
+            return k
+        render_item(i)
         with done.get_lock():
             done.value += 1
-        n += 1
-        if on_frame is not None:
-            on_frame()
+        k += 1
+        if after_item is not None:
+            after_item()
+
+
+def _render_shared(todo: list[int], on_frame=None) -> int:
+    """Render the frames ``todo`` of the current recording, shared with the others."""
+    return _draw(len(todo), lambda i: _render_one(todo[i]), on_frame)
 
 
 def _helper_context():
@@ -442,24 +447,14 @@ def _render_work(work: list[tuple[int, int]], specs: list[tuple[str, int, Rig]],
                  opts: GenerateOptions, after_frame=None) -> int:
     """Render the (recording, frame) items of ``work`` this process draws from the
     shared counter; ``specs[r]`` = (partial folder, seed, rig) of recording r."""
-    nxt, done = _W["shared"]
-    n = 0
-    while True:
-        with nxt.get_lock():
-            i = nxt.value
-            nxt.value = i + 1
-        if i >= len(work):
-            return n
+    def render_item(i):
         r, f = work[i]
         root, seed, rig = specs[r]
         _W.update(scene=_dataset_scene(r, seed, rig, opts), rig=rig, root=Path(root),
                   depth=opts.depth)
         _render_one(f)
-        with done.get_lock():
-            done.value += 1
-        n += 1
-        if after_frame is not None:
-            after_frame()
+
+    return _draw(len(work), render_item, after_frame)
 
 
 def _dataset_task(work, specs, opts) -> int:
