@@ -41,6 +41,29 @@ def test_fast_nms_drops_overlaps_keeps_separate_boxes():
     assert box_iou(boxes[:1], boxes[1:2])[0, 0] > 0.5
 
 
+def test_fast_nms_suppresses_only_within_a_class():
+    boxes = np.float32([[0, 0, 10, 10], [1, 1, 11, 11], [0, 0, 10, 10], [50, 50, 60, 60]])
+    scores = np.float32([0.9, 0.8, 0.7, 0.6])
+    classes = np.array([2, 2, 0, 2])
+    keep = fast_nms(boxes, scores, 0.5, 10, classes)
+    assert list(keep) == [2, 0, 3]  # class 0 first; box 1 loses to box 0 of its class
+    # at most top_k boxes per class take part
+    assert list(fast_nms(boxes, scores, 0.5, 1, classes)) == [2, 0]
+
+
+def test_keypoint_peak_stays_inside_the_gate():
+    maps = np.zeros((2, 20, 30), np.float32)
+    maps[0, 5, 5] = 9.0  # the global maximum, outside the gate
+    maps[0, 12, 20] = 3.0
+    maps[1, 15, 25] = 2.0
+    gate = np.zeros((20, 30), bool)
+    gate[10:18, 18:28] = True
+    kps = decode_keypoints(maps, gate, img_per_map=2.0)
+    np.testing.assert_allclose(kps[:, :2], [[(20 + 0.5) * 2 - 0.5, (12 + 0.5) * 2 - 0.5],
+                                            [(25 + 0.5) * 2 - 0.5, (15 + 0.5) * 2 - 0.5]])
+    np.testing.assert_allclose(kps[:, 2], 1 / (1 + np.exp(-np.array([3.0, 2.0]))))
+
+
 def test_keypoint_peak_is_found_to_a_tenth_of_a_map_pixel():
     Hp, Wp = 40, 50
     yy, xx = np.mgrid[0:Hp, 0:Wp]

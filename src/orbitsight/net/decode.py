@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from orbitsight.net._kernels import keypoint_peaks
 from orbitsight.net.anchors import anchors_cxcywh, box_iou, decode_boxes
 from orbitsight.net.config import DecodeConfig, NetConfig
 
@@ -42,16 +43,30 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
-def fast_nms(boxes: np.ndarray, scores: np.ndarray, iou: float, top_k: int) -> np.ndarray:
-    """YOLACT's Fast NMS for one class: indices (into the inputs) kept, best first.
+def fast_nms(boxes: np.ndarray, scores: np.ndarray, iou: float, top_k: int,
+             classes: np.ndarray | None = None) -> np.ndarray:
+    """YOLACT's Fast NMS: indices (into the inputs) kept, best first within each class.
 
-    A box is dropped when any higher-scored box overlaps it by more than ``iou``,
-    whether or not that box was itself dropped (the matrix form, no loop)."""
-    order = np.argsort(-scores, kind="stable")[:top_k]
-    if len(order) == 0:
+    A box is dropped when any higher-scored box of its class overlaps it by more than
+    ``iou``, whether or not that box was itself dropped (the matrix form, no loop).
+    ``classes``: (N,) class of each box, all classes in one IoU matrix (None: one
+    class); at most ``top_k`` boxes per class take part.  Kept indices come class by
+    class in increasing class order."""
+    n = len(scores)
+    cls = np.zeros(n, np.int64) if classes is None else np.asarray(classes)
+    order = np.lexsort((-scores, cls))  # by class, then by score; stable on ties
+    if n == 0:
         return order
-    m = np.triu(box_iou(boxes[order], boxes[order]), k=1)
-    return order[m.max(0, initial=0.0) <= iou]
+    cs = cls[order]
+    rank = np.arange(n) - np.searchsorted(cs, cs, side="left")
+    order, cs = order[rank < top_k], cs[rank < top_k]
+    keep = np.ones(len(order), bool)
+    # One IoU block per class (classes are contiguous in ``order``).
+    edges = np.flatnonzero(np.diff(cs)) + 1
+    for a, b in zip(np.r_[0, edges], np.r_[edges, len(order)], strict=True):
+        m = np.triu(box_iou(boxes[order[a:b]], boxes[order[a:b]]), k=1)
+        keep[a:b] = m.max(0, initial=0.0) <= iou
+    return order[keep]
 
 
 def _mask_roi(logits: np.ndarray, box_img: np.ndarray, size: tuple[int, int],
@@ -71,34 +86,14 @@ def _mask_roi(logits: np.ndarray, box_img: np.ndarray, size: tuple[int, int],
     return roi, (u0, v0, u1, v1)
 
 
-def _peak_subpixel(h: np.ndarray, y: int, x: int) -> tuple[float, float]:
-    def off(a: float, b: float, c: float) -> float:
-        curv = a - 2 * b + c
-        return min(max(0.5 * float(a - c) / float(curv), -0.5), 0.5) if curv < 0 else 0.0
-
-    H, W = h.shape
-    dx = off(h[y, x - 1], h[y, x], h[y, x + 1]) if 0 < x < W - 1 else 0.0
-    dy = off(h[y - 1, x], h[y, x], h[y + 1, x]) if 0 < y < H - 1 else 0.0
-    return x + dx, y + dy
-
-
 def decode_keypoints(maps: np.ndarray, gate: np.ndarray, img_per_map: float) -> np.ndarray:
     """(k, Hp, Wp) keypoint logits of one class and an (Hp, Wp) bool gate ->
-    (k, 3) (x, y, p) in camera pixels; rows of zeros when the gate is empty."""
-    out = np.zeros((len(maps), 3))
-    ys, xs = np.nonzero(gate)
-    if len(ys) == 0:
-        return out
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    g = gate[y0:y1, x0:x1]
-    for j, full in enumerate(maps):
-        h = full[y0:y1, x0:x1]
-        flat = np.where(g, h, -np.inf).argmax()
-        yy, xx = divmod(int(flat), h.shape[1])
-        px, py = _peak_subpixel(full, y0 + yy, x0 + xx)
-        out[j] = ((px + 0.5) * img_per_map - 0.5, (py + 0.5) * img_per_map - 0.5,
-                  _sigmoid(float(h[yy, xx])))
-    return out
+    (k, 3) (x, y, p) in camera pixels; rows of zeros when the gate is empty.
+
+    Each map's peak inside the gate, sub-pixel by a parabola through its neighbours
+    (``_kernels.keypoint_peaks``)."""
+    return keypoint_peaks(np.ascontiguousarray(maps, np.float32),
+                          np.ascontiguousarray(gate, bool), float(img_per_map))
 
 
 def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
@@ -117,11 +112,7 @@ def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
         return []
     boxes_all = decode_boxes(outputs["boxes"][cand_idx], anchors[cand_idx])
     cand_score = scores[cand_idx, cand_cls]
-    keep = []
-    for c in np.unique(cand_cls):
-        sel = np.nonzero(cand_cls == c)[0]
-        keep.extend(sel[fast_nms(boxes_all[sel], cand_score[sel], cfg.nms_iou, cfg.top_k)])
-    keep = np.asarray(keep, np.int64)
+    keep = fast_nms(boxes_all, cand_score, cfg.nms_iou, cfg.top_k, cand_cls)
     keep = keep[np.argsort(-cand_score[keep], kind="stable")][: cfg.max_detections]
 
     protos = np.asarray(outputs["protos"], np.float32)  # no copy when already float32
