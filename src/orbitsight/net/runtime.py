@@ -68,9 +68,10 @@ class NetworkDetector:
     """``detector(frame, image) -> list[Detection]`` from the trained network.
 
     ``threads``: ONNX Runtime intra-op threads (0: its default). One is the
-    default: on the 2-core machine two threads measured 44 ms per forward pass
-    against 22 ms for one (`make bench`), and the pipeline's other stages run
-    beside it."""
+    default: on the 2-core machine two threads are faster only for forward passes
+    back to back (13 against 22 ms); with decoding between passes their spinning
+    takes the decoder's core (40 ms), and without spinning they are no faster
+    than one (docs/network.md)."""
 
     def __init__(self, model: str | Path | None = None, decode_cfg: DecodeConfig | None = None,
                  providers: list[str] | None = None, threads: int = 1):
