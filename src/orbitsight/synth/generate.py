@@ -427,101 +427,6 @@ def generate_recording(out: Path, seed: int, opts: GenerateOptions,
     return _finish(rec, scene, opts)
 
 
-_SCENES: dict[int, object] = {}
-"""Scenes of a dataset run sampled in this process, by recording index (the latest few)."""
-
-
-def _dataset_scene(r: int, seed: int, rig: Rig, opts: GenerateOptions):
-    """Recording r's scene, sampled here on first use: the seed fixes it, so every
-    process that renders frames of r gets the same scene without receiving it."""
-    if r not in _SCENES:
-        from orbitsight.synth.scene import sample_scene
-
-        for old in sorted(_SCENES)[:-2]:
-            del _SCENES[old]
-        _SCENES[r] = sample_scene(seed, _scene_config(opts), opts.frames, rig)
-    return _SCENES[r]
-
-
-def _render_work(work: list[tuple[int, int]], specs: list[tuple[str, int, Rig]],
-                 opts: GenerateOptions, after_frame=None) -> int:
-    """Render the (recording, frame) items of ``work`` this process draws from the
-    shared counter; ``specs[r]`` = (partial folder, seed, rig) of recording r."""
-    def render_item(i):
-        r, f = work[i]
-        root, seed, rig = specs[r]
-        _W.update(scene=_dataset_scene(r, seed, rig, opts), rig=rig, root=Path(root),
-                  depth=opts.depth)
-        _render_one(f)
-
-    return _draw(len(work), render_item, after_frame)
-
-
-def _dataset_task(work, specs, opts) -> int:
-    """A helper's share of a dataset run."""
-    return _render_work(work, specs, opts)
-
-
-def _render_dataset(recs: list[_Recording], opts: GenerateOptions, helpers: _Helpers,
-                    bar) -> None:
-    """Make several recordings as one stream of frames shared by this process and the
-    helpers, so no process waits at a recording's end while another finishes it.
-
-    Each process samples the scenes it renders frames of (a scene is a function of its
-    seed).  This process finishes each recording (``_finish``), in order, as soon as
-    all of its frames are on disk.
-    """
-    from orbitsight.synth import render
-
-    work = [(r, f) for r, rec in enumerate(recs) for f in rec.todo]
-    specs = [(str(rec.partial), rec.seed, rec.rig) for rec in recs]
-    pending = list(range(len(recs)))
-    nxt, done = helpers.shared
-    nxt.value, done.value = 0, 0
-    shown = [0]
-    jobs: list = []
-    dispatch = threading.Thread(target=lambda: jobs.extend(
-        helpers.pool().apply_async(_dataset_task, (work, specs, opts))
-        for _ in range(helpers.n)), daemon=True)
-
-    def finish_ready(wait: bool = False):
-        while pending and (wait or all(_frame_done(recs[pending[0]].partial, f)
-                                       for f in range(opts.frames))):
-            r = pending.pop(0)
-            _finish(recs[r], _dataset_scene(r, recs[r].seed, recs[r].rig, opts), opts)
-
-    def after_frame():
-        n = done.value
-        bar.update(n - shown[0])
-        shown[0] = n
-        for job in list(jobs):
-            if job.ready() and not job.successful():
-                job.get()  # a helper failed: raise its error now
-        finish_ready()
-
-    saved = render.NTHREADS, dict(_W)
-    try:
-        dispatch.start()
-        _W["shared"] = helpers.shared
-        render.NTHREADS = helpers.ray_threads
-        _render_work(work, specs, opts, after_frame)
-        dispatch.join()
-        helpers.pool()  # re-raises a failed start
-        for job in jobs:
-            while not job.ready():
-                job.wait(0.05)
-                after_frame()
-            job.get()
-        after_frame()
-        finish_ready(wait=True)  # every frame is written now
-    finally:
-        render.NTHREADS = saved[0]
-        _W.clear()
-        _W.update(saved[1])
-        _SCENES.clear()
-        dispatch.join()
-
-
 def generate(out: str | Path, opts: GenerateOptions) -> list[Path]:
     """Make the recordings ``opts`` asks for under ``out``; returns their folders."""
     out = Path(out)
@@ -539,21 +444,12 @@ def _generate(out: Path, opts: GenerateOptions, helpers: _Helpers | None) -> lis
         return [generate_recording(out, opts.seed, opts, helpers)]
     out.mkdir(parents=True, exist_ok=True)
     i, n = opts.shard
-    paths = [out / f"scene_{s:05d}" for s in range(i, opts.scenes, n)]
-    seeds = [scene_seed(opts.seed, s, opts.scenes) for s in range(i, opts.scenes, n)]
-    # Finished by an earlier run: resuming a dataset skips them.
-    todo = [(p, sd) for p, sd in zip(paths, seeds, strict=True)
-            if opts.overwrite or not p.exists()]
-    if helpers is None:
-        for path, seed in todo:
-            generate_recording(path, seed, opts)
-        return paths
-    recs = [_prepare(path, seed, opts) for path, seed in todo]
-    bar = tqdm(total=len(recs) * opts.frames,
-               initial=sum(opts.frames - len(r.todo) for r in recs), unit="frame",
-               desc=out.name, disable=not opts.progress, file=sys.stderr)
-    try:
-        _render_dataset(recs, opts, helpers, bar)
-    finally:
-        bar.close()
-    return paths
+    made = []
+    for s in range(i, opts.scenes, n):
+        path = out / f"scene_{s:05d}"
+        if path.exists() and not opts.overwrite:
+            made.append(path)  # finished by an earlier run: resuming a dataset skips it
+            continue
+        made.append(generate_recording(path, scene_seed(opts.seed, s, opts.scenes), opts,
+                                       helpers))
+    return made
