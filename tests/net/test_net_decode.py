@@ -130,3 +130,35 @@ def test_decode_refuses_outputs_of_another_config():
     out["scores"] = out["scores"][:-3]
     with pytest.raises(ValueError, match="anchors"):
         decode(out, NET)
+
+
+def test_instance_kernel_matches_the_numpy_gate_and_mask():
+    # The compiled per-detection step against the NumPy statement of it: the ROI
+    # thresholded into the mask, the gate = box & (logits > thr) dilated by r cells
+    # (cv2.dilate), and the keypoints over that gate.
+    import cv2
+
+    from orbitsight.net._kernels import instance
+
+    rng = np.random.default_rng(3)
+    logits = rng.normal(size=(32, 40)).astype(np.float32)
+    maps = rng.normal(size=(5, 32, 40)).astype(np.float32)
+    roi = rng.normal(size=(20, 30)).astype(np.float32)
+    box_map = np.array([6, 4, 25, 20], np.int64)  # x0, y0, x1, y1 cells, inclusive
+    for r in (0, 2):
+        mask = np.zeros((60, 80), bool)
+        found, kps = instance(roi, 7, 9, 0.3, logits, box_map, r, maps, 4.0, mask)
+        ref_mask = np.zeros((60, 80), bool)
+        ref_mask[9:29, 7:37] = roi > 0.3
+        np.testing.assert_array_equal(mask, ref_mask)
+        gate = np.zeros((32, 40), bool)
+        gate[4:21, 6:26] = True
+        gate &= logits > 0.3
+        if r:
+            gate = cv2.dilate(gate.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        assert found
+        np.testing.assert_array_equal(kps, decode_keypoints(maps, gate, 4.0))
+    empty = np.zeros((60, 80), bool)
+    found, kps = instance(np.full((3, 3), -1, np.float32), 0, 0, 0.3, logits, box_map, 2, maps,
+                          4.0, empty)
+    assert not found and not empty.any() and not kps.any()

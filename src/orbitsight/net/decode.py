@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from orbitsight.net._kernels import keypoint_peaks
+from orbitsight.net._kernels import instance, keypoint_peaks
 from orbitsight.net.anchors import anchors_cxcywh, box_iou, decode_boxes
 from orbitsight.net.config import DecodeConfig, NetConfig
 
@@ -131,21 +131,17 @@ def decode(outputs: dict[str, np.ndarray] | tuple, net: NetConfig,
         box_in = np.clip(boxes_all[i], 0, [wpx, hpx, wpx, hpx])
         box_img = box_in / net.input_scale
         roi, (u0, v0, u1, v1) = _mask_roi(logits, box_img, (W, H), img_per_map)
-        mask = np.zeros((H, W), bool)
-        if roi.size:
-            mask[v0:v1, u0:u1] = roi > thr
-        if not mask.any():
+        if not roi.size:
             continue
-        # gate at map resolution: the cropped instance mask, dilated
-        bm = np.floor(box_in / net.proto_stride).astype(int)
-        gate = np.zeros((Hp, Wp), bool)
-        gate[max(bm[1], 0):bm[3] + 1, max(bm[0], 0):bm[2] + 1] = True
-        gate &= logits > thr
-        if cfg.keypoint_gate_px:
-            r = cfg.keypoint_gate_px
-            gate = cv2.dilate(gate.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+        # mask, keypoint gate (the cropped map-resolution mask, dilated) and keypoints
+        mask = np.zeros((H, W), bool)
         off = net.keypoint_offset(c + 1)
-        kps = decode_keypoints(kp_maps[off: off + net.keypoint_counts[c]], gate, img_per_map)
+        found, kps = instance(roi, u0, v0, thr, logits,
+                              np.floor(box_in / net.proto_stride).astype(np.int64),
+                              int(cfg.keypoint_gate_px), kp_maps[off: off + net.keypoint_counts[c]],
+                              float(img_per_map), mask)
+        if not found:
+            continue
         kps[kps[:, 2] < cfg.keypoint_threshold, 2] = 0.0
         dets.append(RawDetection(c + 1, float(cand_score[i]), box_img.astype(np.float64),
                                  mask, kps))
