@@ -102,6 +102,25 @@ def test_smooth_normals_interpolate_and_face_the_hit_side():
     np.testing.assert_allclose(out, ref, atol=1e-6)
 
 
+def test_crinkle_is_the_foil_wave_sum():
+    n = 400
+    nrm, p = _unit(n), RNG.uniform(-0.5, 0.5, (n, 3)).astype(np.float32)
+    fp = RNG.uniform(1e-4, 8e-3, n).astype(np.float32)
+    sel = np.sort(RNG.choice(n, 150, replace=False))
+    out = M.crinkle(nrm, p, fp, sel)
+    s = np.sin(p[sel].astype(np.float64) @ M._WAVE_K.T + M._WAVE_PHASE)
+    w = np.sign(s) * np.abs(s) ** 0.4 * np.exp(-0.8 * (fp[sel, None] * M._WAVE_KN) ** 2)
+    gv = w @ M._WAVE_DIRS * M._WAVE_AMP
+    gv -= np.einsum("ij,ij->i", gv, nrm[sel])[:, None] * nrm[sel]
+    ref = nrm[sel] + gv
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    # The kernel reads sign(sin)|sin|^0.4 from a 65536-step table: its cusp at the
+    # zero crossings is where the table is least exact.
+    assert np.abs(out - ref).max() < 3e-3
+    assert np.median(np.abs(out - ref)) < 1e-4
+    assert np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", out, nrm[sel]), -1, 1))).max() > 2
+
+
 def _wear_reference(p, nrm, fp, metal):
     """Albedo factors of the wear texture, sampled with cv2.remap as the old renderer did."""
     an = np.abs(nrm)

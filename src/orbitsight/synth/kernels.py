@@ -4,8 +4,8 @@ The renderer's NumPy form spent more time moving (N, 3) rows between
 temporaries than computing: a gather, a dot product, a sign flip and a scatter
 each read and wrote every hit pixel once more.  Each kernel here does one
 pass over the hit pixels of a view, with the same formulas as the NumPy
-functions it stands in for (``materials.shade`` is the reference of
-``shade_into``; tests compare them).  Work is single-threaded on purpose:
+functions it stands in for (tests compare each with a NumPy statement of
+its formulas).  Work is single-threaded on purpose:
 generation runs one process per core.
 
 Kernels compile on first use and are cached on disk beside this module
@@ -126,28 +126,50 @@ def view_terms(n_w, dh, g, sun, earth):
 
 
 @numba.njit(**_JIT)
-def shade_into(img, hi, diffuse, specular, shin, nds, ndv, vds, nde, lit, sun_rgb,
-               earth_rgb, ambient_rgb):
-    """``materials.shade`` written straight into rows ``hi`` (N,) of ``img`` (P, 3).
+def _half_vector(nds, ndv, vds, lit):
+    """Per hit: the sun's cosine (0 in shadow) and n.h, clipped to [1e-6, 1]."""
+    n = nds.shape[0]
+    cos_sun = np.empty(n, np.float32)
+    ndh = np.empty(n, np.float32)
+    for i in range(n):
+        c = max(nds[i], np.float32(0.0))
+        cos_sun[i] = c if lit[i] else np.float32(0.0)
+        h = np.sqrt(max(vds[i] * np.float32(2.0) + np.float32(2.0), np.float32(1e-6)))
+        ndh[i] = min(max((ndv[i] + nds[i]) / h, np.float32(1e-6)), np.float32(1.0))
+    return cos_sun, ndh
 
-    Blinn-Phong with an energy-normalised lobe, ambient and Earth-shine; the same
-    arguments as ``materials.shade``, the light's colours as (3,) float32 arrays.
-    """
-    norm = np.float32(1.0 / (8.0 * np.pi))
+
+@numba.njit(**_JIT)
+def _radiance_into(img, hi, diffuse, specular, cos_sun, nde, lobe, sun_rgb, earth_rgb,
+                   ambient_rgb):
     for i in range(hi.shape[0]):
-        cos_sun = max(nds[i], np.float32(0.0))
-        if not lit[i]:
-            cos_sun = np.float32(0.0)
         e = max(nde[i], np.float32(0.0))
-        lobe = np.float32(0.0)
-        if cos_sun > 0:  # no sun, no highlight: skip the lobe's exp and log
-            h = np.sqrt(max(vds[i] * np.float32(2.0) + np.float32(2.0), np.float32(1e-6)))
-            ndh = min(max((ndv[i] + nds[i]) / h, np.float32(1e-6)), np.float32(1.0))
-            lobe = np.exp(np.log(ndh) * shin[i]) * (shin[i] + np.float32(8.0)) * cos_sun * norm
         j = hi[i]
         for c in range(3):
-            d = cos_sun * sun_rgb[c] + e * earth_rgb[c] + ambient_rgb[c]
-            img[j, c] = d * diffuse[i, c] + lobe * specular[i, c] * sun_rgb[c]
+            d = cos_sun[i] * sun_rgb[c] + e * earth_rgb[c] + ambient_rgb[c]
+            img[j, c] = d * diffuse[i, c] + lobe[i] * specular[i, c] * sun_rgb[c]
+
+
+def shade_into(img, hi, diffuse, specular, shin, nds, ndv, vds, nde, lit, sun_rgb, earth_rgb,
+               ambient_rgb) -> None:
+    """Linear radiance of the hits written into rows ``hi`` (N,) of ``img`` (P, 3): a hard
+    sun (masked by ``lit``) with a Blinn-Phong, energy-normalised lobe, ambient light
+    and Earth-shine.
+
+    diffuse, specular: (N, 3) colours; shin: (N,) shininess; nds, ndv, vds, nde: (N,)
+    cosines between the unit shading normal, the view, the sun and the Earth; the
+    light's colours as (3,) float32 arrays.  The lobe's power goes through NumPy,
+    whose SIMD exp and log are twice Numba's scalar ones.
+    """
+    cos_sun, lobe = _half_vector(nds, ndv, vds, lit)
+    np.log(lobe, out=lobe)
+    lobe *= shin
+    np.exp(lobe, out=lobe)
+    lobe *= shin + np.float32(8.0)
+    lobe *= cos_sun
+    lobe *= np.float32(1 / (8.0 * np.pi))
+    _radiance_into(img, hi, diffuse, specular, cos_sun, nde, lobe, sun_rgb, earth_rgb,
+                   ambient_rgb)
 
 
 @numba.njit(**_JIT)
@@ -232,6 +254,8 @@ def warm_up() -> None:
     shadow_rays(hi, v3, v3, one, np.zeros(3, f4), f4(0), f4(0))
     sensor_srgb(np.zeros((1, 1, 3), f4), np.zeros((1, 1, 3), f4), f4(0), f4(1),
                 np.zeros(4, np.uint8))
+    sort_hits(one, np.zeros(1, np.uint32), v3, np.ones(1, np.uint16))
+    crinkle(v3, v3, one, hi, v3, one, one, v3, f4(0), np.zeros(3, f4), np.zeros(3, f4))
     facing = np.ones(1, np.bool_)
     key, rng, on = lattice_setup(hi, hi, facing, np.zeros(1, np.int32), one, 3, 3)
     lattice_fill(hi, hi, facing, key, rng, on, np.ones(len(on), np.bool_), 3, 3, f4(0.005))
@@ -508,3 +532,83 @@ def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, 
             todo[nt] = i
             nt += 1
     return out, todo[:nt]
+
+
+@numba.njit(**_JIT)
+def sort_hits(t_hit, gid_all, d_cam, ids):
+    """A view's ray hits grouped by object, and its depth and instance images.
+
+    t_hit: (P,) ranges (inf: no hit); gid_all: (P,) uint32 object index of each hit;
+    d_cam: (P, 3) the unit pixel rays, camera frame; ids: (n,) uint16 instance id of
+    each object.  Returns hi (N,) hit pixels, object by object and in pixel order within each (a stable
+    counting sort), gid (N,) their objects, bounds (n + 1,) each object's slice of hi,
+    miss (P,) bool, depth (P,) float32 z (0 where no hit) and inst (P,) uint16 ids.
+    """
+    p = t_hit.shape[0]
+    n_obj = ids.shape[0]
+    counts = np.zeros(n_obj + 1, np.int64)
+    miss = np.empty(p, np.bool_)
+    depth = np.zeros(p, np.float32)
+    inst = np.zeros(p, np.uint16)
+    for q in range(p):
+        if np.isfinite(t_hit[q]):
+            k = gid_all[q]
+            miss[q] = False
+            depth[q] = t_hit[q] * d_cam[q, 2]
+            inst[q] = ids[k]
+            counts[k + 1] += 1
+        else:
+            miss[q] = True
+    bounds = np.cumsum(counts)
+    n = bounds[n_obj]
+    hi = np.empty(n, np.int64)
+    gid = np.empty(n, np.int64)
+    pos = bounds[:n_obj].copy()
+    for q in range(p):
+        if not miss[q]:
+            k = gid_all[q]
+            hi[pos[k]] = q
+            gid[pos[k]] = k
+            pos[k] += 1
+    return hi, gid, bounds, miss, depth, inst
+
+
+@numba.njit(**_JIT)
+def crinkle(n_obj, p_obj, footprint, sel, wave_k, wave_phase, wave_kn, wave_dirs, amp,
+            sinpow, fade):
+    """Foil normals (M, 3) of the hits ``sel`` (M,): unit normals n_obj perturbed by W
+    creased waves (wave vectors (W, 3), phases, wave numbers, unit directions (W, 3),
+    amplitude), through two tables: ``sinpow`` (S + 1,) holds sign(sin)|sin|^0.4 over
+    one period, ``fade`` (F + 1,) holds exp(-0.8 x) for x = (footprint * k)^2 in
+    [0, F / 256] (0 beyond): waves finer than about two pixels fade out."""
+    m = sel.shape[0]
+    out = np.empty((m, 3), np.float32)
+    nw = wave_k.shape[0]
+    ns = sinpow.shape[0] - 1
+    nf = fade.shape[0] - 1
+    to_index = np.float32(ns / (2 * np.pi))
+    for r in range(m):
+        i = sel[r]
+        g0 = g1 = g2 = np.float32(0.0)
+        for j in range(nw):
+            ph = (p_obj[i, 0] * wave_k[j, 0] + p_obj[i, 1] * wave_k[j, 1]
+                  + p_obj[i, 2] * wave_k[j, 2] + wave_phase[j]) * to_index
+            ph -= np.floor(ph / ns) * ns
+            a = min(int(ph), ns - 1)
+            w = sinpow[a] + (sinpow[a + 1] - sinpow[a]) * (ph - a)
+            kf = footprint[i] * wave_kn[j]
+            x = kf * kf * np.float32(256.0)
+            if x >= nf:
+                continue
+            b = int(x)
+            w *= fade[b] + (fade[b + 1] - fade[b]) * (x - b)
+            g0 += w * wave_dirs[j, 0]
+            g1 += w * wave_dirs[j, 1]
+            g2 += w * wave_dirs[j, 2]
+        g0, g1, g2 = g0 * amp, g1 * amp, g2 * amp
+        n0, n1, n2 = n_obj[i, 0], n_obj[i, 1], n_obj[i, 2]
+        gn = g0 * n0 + g1 * n1 + g2 * n2
+        x0, x1, x2 = n0 + g0 - gn * n0, n1 + g1 - gn * n1, n2 + g2 - gn * n2
+        inv = np.float32(1.0) / (np.sqrt(x0 * x0 + x1 * x1 + x2 * x2) + np.float32(1e-12))
+        out[r, 0], out[r, 1], out[r, 2] = x0 * inv, x1 * inv, x2 * inv
+    return out

@@ -77,7 +77,6 @@ _WAVE_K = (_WAVE_DIRS * _rng.uniform(35.0, 220.0, size=(9, 1))).astype(np.float3
 _WAVE_PHASE = _rng.uniform(0, 2 * np.pi, size=9).astype(np.float32)
 _WAVE_KN = np.linalg.norm(_WAVE_K, axis=1).astype(np.float32)
 _WAVE_AMP = np.float32(0.16)
-_WAVE_DIRS_T = np.ascontiguousarray(_WAVE_DIRS.T)
 
 SOLAR_PITCH = (0.062, 0.042)
 """Cell pitch (x, y) in metres on the panel's +z face."""
@@ -117,21 +116,31 @@ def _hash2(i: np.ndarray, j: np.ndarray) -> np.ndarray:
     return ((h & 0xFFFF).astype(np.float32)) / np.float32(65536.0)
 
 
-def crinkle(n_obj: np.ndarray, p_obj: np.ndarray, footprint: np.ndarray) -> np.ndarray:
-    """Perturb (N, 3) unit normals by creased foil waves of (N, 3) object points.
+_SINPOW = (lambda s: (np.sign(s) * np.abs(s) ** 0.4).astype(np.float32))(
+    np.sin(np.linspace(0, 2 * np.pi, 65537)))
+"""sign(sin)|sin|^0.4 over one period, 65536 steps (the crease shape of foil waves)."""
+_FADE = np.exp(-0.8 * np.arange(20 * 256 + 1) / 256).astype(np.float32)
+"""exp(-0.8 x) for x in [0, 20], 1/256 steps: the fade of waves finer than the pixel."""
 
-    footprint: (N,) metres one pixel covers there; waves finer than about two
-    pixels are faded out so distant foil does not sparkle with aliasing.
+
+def crinkle(n_obj: np.ndarray, p_obj: np.ndarray, footprint: np.ndarray,
+            sel: np.ndarray | None = None) -> np.ndarray:
+    """Perturb unit normals by creased foil waves of object points: the rows ``sel``
+    (all when None) of (N, 3) n_obj and p_obj, (M, 3) out.
+
+    Nine fixed waves; each contributes sign(sin)|sin|^0.4 of its phase (flat facets
+    joined by sharp creases, like crumpled foil) along its direction.  footprint: (N,)
+    metres one pixel covers there; waves finer than about two pixels are faded out
+    (exp(-0.8 (footprint k)^2)) so distant foil does not sparkle with aliasing.  One
+    compiled pass through two tables (``kernels.crinkle``).
     """
-    phase = rows_times(p_obj, _WAVE_K) + _WAVE_PHASE  # (N, 9)
-    s = np.sin(phase)
-    # |sin|^0.4 with sign: flat facets joined by sharp creases, like crumpled foil.
-    w = np.sign(s) * np.abs(s) ** np.float32(0.4)
-    kf = footprint[:, None] * _WAVE_KN[None]
-    w *= np.exp(-(kf * kf) * np.float32(0.8))
-    g = rows_times(w, _WAVE_DIRS_T) * _WAVE_AMP
-    g -= dot(g, n_obj)[:, None] * n_obj
-    return normalize(n_obj + g)
+    from orbitsight.synth import kernels  # compiled code: only rendering needs it
+
+    idx = np.arange(len(n_obj), dtype=np.int64) if sel is None else np.asarray(sel, np.int64)
+    return kernels.crinkle(np.ascontiguousarray(n_obj, np.float32),
+                           np.ascontiguousarray(p_obj, np.float32),
+                           np.ascontiguousarray(footprint, np.float32), idx, _WAVE_K,
+                           _WAVE_PHASE, _WAVE_KN, _WAVE_DIRS, _WAVE_AMP, _SINPOW, _FADE)
 
 
 def _coverage(q: np.ndarray, pitch: float, width: float, fw: np.ndarray) -> np.ndarray:
@@ -250,7 +259,7 @@ def surface_properties(
         if m.kind == MLI:
             if n_out is n_obj:
                 n_out = n_obj.copy()
-            n_out[sel] = crinkle(n_obj[sel], p_obj[sel], footprint[sel])
+            n_out[sel] = crinkle(n_obj, p_obj, footprint, sel)
         elif m.kind == SOLAR:
             _solar(sel, p_obj, n_obj, footprint, diffuse, specular, shin)
         elif m.kind == MARKER:

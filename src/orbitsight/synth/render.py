@@ -188,15 +188,10 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
     ans = rc.cast_rays(o3c.Tensor.from_numpy(rays), nthreads=NTHREADS)
     t_hit = ans["t_hit"].numpy()
     gid_all = ans["geometry_ids"].numpy()
-    # Hit pixels sorted by object, so each object's pixels are one contiguous slice.
-    # (np.take, not fancy indexing: several times faster on (N, 3) rows.)
-    miss = ~np.isfinite(t_hit)
-    hi = np.flatnonzero(~miss)
-    gid = np.take(gid_all, hi)
-    # Stable argsort of 8- or 16-bit keys is a radix sort: several times faster.
-    order = np.argsort(gid.astype(np.uint8 if len(objects) <= 256 else np.uint16), kind="stable")
-    hi, gid = np.take(hi, order), np.take(gid, order).astype(np.int64)
-    bounds = np.searchsorted(gid, np.arange(len(objects) + 1))
+    # Hit pixels sorted by object, so each object's pixels are one contiguous slice;
+    # the depth and instance images in the same pass.
+    ids = np.array([ob.id for ob in objects], np.uint16)
+    hi, gid, bounds, miss, depth, inst = kernels.sort_hits(t_hit, gid_all, d_cam, ids)
     th, dh, prim, g, g_dot_d, p_w = kernels.gather_hits(
         hi, t_hit, d_w, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(), o)
 
@@ -250,13 +245,6 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
     img = np.zeros((h * w, 3), np.float32)
     kernels.shade_into(img, hi, diffuse, specular, shin, nds, ndv, vds, nde, lit,
                        *light.colours())
-
-    # Whole images at once, cheaper than scatters; misses' geometry id is Open3D's
-    # INVALID_ID (2^32 - 1), which mode="clip" sends to the trailing 0.
-    depth = t_hit * d_cam[:, 2]
-    depth[miss] = 0
-    ids = np.array([ob.id for ob in objects] + [0], np.uint16)
-    inst = np.take(ids, gid_all, mode="clip")
 
     free = miss  # sky pixels; the Earth's are taken out below, then the stars drawn
     mi = np.flatnonzero(free)
