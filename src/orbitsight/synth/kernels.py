@@ -540,8 +540,9 @@ def sort_hits(t_hit, gid_all, d_cam, ids):
 
     t_hit: (P,) ranges (inf: no hit); gid_all: (P,) uint32 object index of each hit;
     d_cam: (P, 3) the unit pixel rays, camera frame; ids: (n,) uint16 instance id of
-    each object.  Returns hi (N,) hit pixels, object by object and in pixel order within each (a stable
-    counting sort), gid (N,) their objects, bounds (n + 1,) each object's slice of hi,
+    each object.  Returns hi (N,) hit pixels, object by object and in pixel order
+    within each (a stable counting sort), gid (N,) their objects, bounds (n + 1,) each
+    object's slice of hi,
     miss (P,) bool, depth (P,) float32 z (0 where no hit) and inst (P,) uint16 ids.
     """
     p = t_hit.shape[0]
