@@ -170,3 +170,21 @@ def test_helpers_kept_across_recordings_give_the_same_dataset(tmp_path):
                     "gt/coco.json", "telemetry.jsonl"]:
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), (a.name, rel)
     assert not list((tmp_path / "two").glob(".*partial"))
+
+
+def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
+    # A program read from stdin cannot be re-imported by the forkserver's children, so
+    # no helper ever starts: this process renders every frame and says so.
+    import subprocess
+    import sys
+
+    script = (
+        "from orbitsight.synth.generate import GenerateOptions, generate\n"
+        f"generate({str(tmp_path / 'rec')!r}, GenerateOptions(frames=3, scenes=2, seed=3, "
+        "image_size=(96, 72), workers=2, progress=False))\n")
+    run = subprocess.run([sys.executable, "-"], input=script, text=True, capture_output=True,
+                         timeout=240)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "helper processes did not start" in run.stderr
+    for scene in ("scene_00000", "scene_00001"):
+        assert len(list((tmp_path / "rec" / scene / "gt" / "frames").glob("*.json"))) == 3

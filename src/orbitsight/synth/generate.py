@@ -16,6 +16,7 @@ import os
 import shutil
 import sys
 import threading
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -121,19 +122,14 @@ def _scene_config(opts: GenerateOptions):
         raise OrbitsightError(f"bad scene configuration: {e}") from None
 
 
-# Worker state, set once per process by _init_worker.
+# This process's rendering state: the recording's scene, rig, folder and depth flag,
+# and in a parallel run the shared counters and the recording's epoch.
 _W: dict = {}
 
 
-def _init_worker(scene, rig: Rig, root: str, depth: bool, ray_threads: int = 0,
-                 shared=None) -> None:
-    """Per-process state; ``ray_threads`` (if not 0) sets the renderer's ray threads and
-    ``shared`` is the (next frame, frames done) counter pair of a parallel run."""
-    from orbitsight.synth import render
-
-    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, shared=shared)
-    if ray_threads:
-        render.NTHREADS = ray_threads
+def _init_worker(scene, rig: Rig, root: str, depth: bool) -> None:
+    """The rendering state of a recording rendered by this process alone."""
+    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
 
 
 @contextlib.contextmanager
@@ -156,12 +152,16 @@ def _draw(n: int, render_item, after_item=None) -> int:
     """Call ``render_item(i)`` for every i < n this process draws from the shared counter.
 
     Draws until the items are used up, so fast and slow processes share the work out
-    by themselves; returns how many items this process rendered.
+    by themselves; returns how many items this process rendered.  A helper whose
+    recording is over (the shared epoch moved on) draws nothing.
     """
-    nxt, done = _W["shared"]
+    nxt, done, epoch, _ = _W["shared"]
+    mine = _W["epoch"]
     k = 0
     while True:
         with nxt.get_lock():
+            if epoch.value != mine:
+                return k
             i = nxt.value
             nxt.value = i + 1
         if i >= n:
@@ -206,7 +206,9 @@ class _Helpers:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         self.n = workers - 1
         self.ray_threads = max(1, (cores or 1) // workers)
-        self.shared = (ctx.Value("q", 0), ctx.Value("q", 0))
+        # next item, items done, the recording's epoch, helpers started
+        self.shared = tuple(ctx.Value("q", 0) for _ in range(4))
+        self.disabled: str | None = None
         self._pool = None
         self._error: BaseException | None = None
 
@@ -230,6 +232,25 @@ class _Helpers:
             raise self._error
         return self._pool
 
+    def next_recording(self) -> int:
+        """Start a new recording's counters; returns its epoch (stale tasks skip it)."""
+        nxt, done, epoch, _ = self.shared
+        with nxt.get_lock():
+            epoch.value += 1
+            nxt.value, done.value = 0, 0
+            return epoch.value
+
+    def disable(self, reason: str) -> None:
+        """Stop the helpers and render in this process only from now on."""
+        if self.disabled is None:
+            print(f"orbitsight generate: {reason}; rendering in this process only",
+                  file=sys.stderr)
+        self.disabled = reason
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
     def close(self) -> None:
         self._starter.join()
         if self._pool is not None:
@@ -246,12 +267,19 @@ def _init_helper(ray_threads: int, shared) -> None:
 
     render.NTHREADS = ray_threads
     _W["shared"] = shared
+    started = shared[3]
+    with started.get_lock():
+        started.value += 1
 
 
-def _helper_task(scene, rig: Rig, root: str, depth: bool, todo: list[int]) -> int:
-    """One recording's share of frames in a helper process."""
-    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth)
+def _helper_task(scene, rig: Rig, root: str, depth: bool, todo: list[int], epoch: int) -> int:
+    """One recording's share of frames in a helper process (none once it is over)."""
+    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, epoch=epoch)
     return _render_shared(todo)
+
+
+HELPER_STALL_S = 120.0
+"""A recording fails when frames that helpers drew stay unfinished this long."""
 
 
 def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: list[int],
@@ -263,13 +291,18 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
     own = helpers is None
     if own:
         helpers = _Helpers(opts.workers)
-    nxt, done = helpers.shared
-    nxt.value, done.value = 0, 0  # no helper is drawing between recordings
+    nxt, done, _, started = helpers.shared
+    epoch = helpers.next_recording()
     shown = [0]
     jobs: list = []
-    dispatch = threading.Thread(target=lambda: jobs.extend(
-        helpers.pool().apply_async(_helper_task, (scene, rig, str(root), opts.depth, todo))
-        for _ in range(helpers.n)), daemon=True)
+
+    def dispatch_tasks():
+        if helpers.disabled is None:
+            jobs.extend(helpers.pool().apply_async(
+                _helper_task, (scene, rig, str(root), opts.depth, todo, epoch))
+                for _ in range(helpers.n))
+
+    dispatch = threading.Thread(target=dispatch_tasks, daemon=True)
 
     def progress():
         n = done.value
@@ -283,17 +316,28 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
     try:
         dispatch.start()
         _W.update(scene=scene, rig=rig, root=Path(root), depth=opts.depth,
-                  shared=helpers.shared)
+                  shared=helpers.shared, epoch=epoch)
         render.NTHREADS = helpers.ray_threads
         _render_shared(todo, progress)
         dispatch.join()
-        helpers.pool()  # re-raises a failed start
-        for job in jobs:
-            while not job.ready():
-                job.wait(0.05)
-                progress()
-            job.get()
+        if helpers.disabled is None:
+            helpers.pool()  # re-raises a failed start
+        # Wait for the frames the helpers drew, not for their tasks: a helper that
+        # never started drew none (its task, if it ever runs, finds the epoch moved on).
+        last, since = done.value, time.monotonic()
+        while done.value < len(todo):
+            progress()
+            time.sleep(0.02)
+            if done.value != last:
+                last, since = done.value, time.monotonic()
+            elif time.monotonic() - since > HELPER_STALL_S:
+                raise OrbitsightError(
+                    f"{root}: {len(todo) - done.value} frames drawn by helper processes "
+                    f"were not finished within {HELPER_STALL_S:.0f} s (a helper died?)")
         progress()
+        if helpers.disabled is None and started.value == 0:
+            helpers.disable("helper processes did not start (a forkserver child has to "
+                            "re-import the main program: run it from a file, not stdin)")
     except BaseException:
         own = True  # helpers may still be drawing frames of this recording: stop them
         raise
