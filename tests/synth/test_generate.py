@@ -185,6 +185,6 @@ def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
     run = subprocess.run([sys.executable, "-"], input=script, text=True, capture_output=True,
                          timeout=240)
     assert run.returncode == 0, run.stderr[-2000:]
-    assert "helper processes did not start" in run.stderr
+    assert "no helper process has started" in run.stderr
     for scene in ("scene_00000", "scene_00001"):
         assert len(list((tmp_path / "rec" / scene / "gt" / "frames").glob("*.json"))) == 3

@@ -13,6 +13,7 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
+import pickle
 import shutil
 import sys
 import threading
@@ -208,7 +209,7 @@ class _Helpers:
         self.ray_threads = max(1, (cores or 1) // workers)
         # next item, items done, the recording's epoch, helpers started
         self.shared = tuple(ctx.Value("q", 0) for _ in range(4))
-        self.disabled: str | None = None
+        self.noted = False
         self._pool = None
         self._error: BaseException | None = None
 
@@ -240,16 +241,13 @@ class _Helpers:
             nxt.value, done.value = 0, 0
             return epoch.value
 
-    def disable(self, reason: str) -> None:
-        """Stop the helpers and render in this process only from now on."""
-        if self.disabled is None:
-            print(f"orbitsight generate: {reason}; rendering in this process only",
-                  file=sys.stderr)
-        self.disabled = reason
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+    def note_not_started(self) -> None:
+        """Say once that no helper has started (this process rendered alone)."""
+        if not self.noted:
+            print("orbitsight generate: no helper process has started yet, so this process "
+                  "rendered the recording alone (helpers cannot start when the program is "
+                  "read from stdin)", file=sys.stderr)
+            self.noted = True
 
     def close(self) -> None:
         self._starter.join()
@@ -272,9 +270,22 @@ def _init_helper(ray_threads: int, shared) -> None:
         started.value += 1
 
 
-def _helper_task(scene, rig: Rig, root: str, depth: bool, todo: list[int], epoch: int) -> int:
+SCENE_FILE = ".scene.pickle"
+"""The scene of a recording being made, for its helpers, in its ``.partial`` folder.
+
+Helpers load it rather than receive it through the pool's pipe: a task of a few
+megabytes fills the pipe, and a pool whose helpers never read it (they never
+started) then cannot be terminated."""
+
+
+def _helper_task(rig: Rig, root: str, depth: bool, todo: list[int], epoch: int) -> int:
     """One recording's share of frames in a helper process (none once it is over)."""
-    _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, epoch=epoch)
+    if _W["shared"][2].value != epoch:
+        return 0  # a late task: its recording is finished (its folder may be gone)
+    if _W.get("epoch") != epoch:
+        with open(Path(root) / SCENE_FILE, "rb") as fh:
+            scene = pickle.load(fh)
+        _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, epoch=epoch)
     return _render_shared(todo)
 
 
@@ -297,10 +308,12 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
     jobs: list = []
 
     def dispatch_tasks():
-        if helpers.disabled is None:
-            jobs.extend(helpers.pool().apply_async(
-                _helper_task, (scene, rig, str(root), opts.depth, todo, epoch))
-                for _ in range(helpers.n))
+        tmp = root / (SCENE_FILE + ".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(scene, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(root / SCENE_FILE)
+        jobs.extend(helpers.pool().apply_async(
+            _helper_task, (rig, str(root), opts.depth, todo, epoch)) for _ in range(helpers.n))
 
     dispatch = threading.Thread(target=dispatch_tasks, daemon=True)
 
@@ -320,8 +333,7 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
         render.NTHREADS = helpers.ray_threads
         _render_shared(todo, progress)
         dispatch.join()
-        if helpers.disabled is None:
-            helpers.pool()  # re-raises a failed start
+        helpers.pool()  # re-raises a failed start
         # Wait for the frames the helpers drew, not for their tasks: a helper that
         # never started drew none (its task, if it ever runs, finds the epoch moved on).
         last, since = done.value, time.monotonic()
@@ -335,9 +347,8 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
                     f"{root}: {len(todo) - done.value} frames drawn by helper processes "
                     f"were not finished within {HELPER_STALL_S:.0f} s (a helper died?)")
         progress()
-        if helpers.disabled is None and started.value == 0:
-            helpers.disable("helper processes did not start (a forkserver child has to "
-                            "re-import the main program: run it from a file, not stdin)")
+        if started.value == 0:
+            helpers.note_not_started()
     except BaseException:
         own = True  # helpers may still be drawing frames of this recording: stop them
         raise
@@ -434,6 +445,7 @@ def _finish(rec: _Recording, scene, opts: GenerateOptions) -> Path:
                 generator=rec.manifest)
     write_json_atomic(partial / "gt" / "scene.json", desc, indent=2)
     rec.rig.save(partial / "rig.json")
+    (partial / SCENE_FILE).unlink(missing_ok=True)
     (partial / "generation.json").unlink()
 
     if out.exists():

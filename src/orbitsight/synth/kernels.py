@@ -435,16 +435,14 @@ def lattice_fill(py, px, facing, key, rng, on, vis, hp, wp, rel):
 
     on, vis: the lattice hits cast and their answers.  A facing hit off the lattice
     takes its cell's answer when its 2 or 4 corners lie on its own object, all agree,
-    and their mean range is within ``rel`` of its own; returns (N,) bool sun
-    visibility (False where not facing) and the indices of the hits left to cast.
+    and their mean range is within ``rel`` of its own.  Returns (N,) int8 answers: 1 lit,
+    0 shadowed or not facing, -1 left to cast.
     """
     lit = np.full(hp * wp, -1, np.int8)
     for r in range(on.shape[0]):
         lit[py[on[r]] * wp + px[on[r]]] = 1 if vis[r] else 0
     n = py.shape[0]
-    out = np.zeros(n, np.bool_)
-    todo = np.empty(n, np.int64)
-    nt = 0
+    out = np.zeros(n, np.int8)
     qs = np.empty(4, np.int64)
     for i in range(n):
         if not facing[i]:
@@ -453,7 +451,7 @@ def lattice_fill(py, px, facing, key, rng, on, vis, hp, wp, rel):
         q = y * wp + x
         oy, ox = y & 1, x & 1
         if oy == 0 and ox == 0:
-            out[i] = lit[q] == 1
+            out[i] = lit[q]
             continue
         # The cell's corners: left and right, above and below, or all four.
         if oy and ox:
@@ -467,12 +465,8 @@ def lattice_fill(py, px, facing, key, rng, on, vis, hp, wp, rel):
             nc = 2
             qs[0], qs[1] = q - 1, q + 1
         ok, first = _agree(key, lit, rng, qs, nc, key[q], rng[q], rel)
-        if ok:
-            out[i] = first == 1
-        else:
-            todo[nt] = i
-            nt += 1
-    return out, todo[:nt]
+        out[i] = first if ok else -1
+    return out
 
 
 @numba.njit(**_JIT)
@@ -499,14 +493,12 @@ def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, 
     camera: rotation R_cw (3, 3) world to camera, centre o (3,), focal lengths and
     principal point in pixels.  It takes the answer of the four pixels around its
     projection when they all see its own object, all agree, and their mean range is
-    within ``rel`` of its distance from that camera.  Returns (N,) bool visibility
-    (False where not facing) and the indices of the facing hits left to cast.
+    within ``rel`` of its distance from that camera.  Returns (N,) int8 answers: 1 lit,
+    0 shadowed or not facing, -1 left to cast.
     """
     n = p_w.shape[0]
-    out = np.zeros(n, np.bool_)
-    todo = np.empty(n, np.int64)
+    out = np.zeros(n, np.int8)
     qs = np.empty(4, np.int64)
-    nt = 0
     for i in range(n):
         if not facing[i]:
             continue
@@ -526,12 +518,8 @@ def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, 
             qs[0], qs[1], qs[2], qs[3] = q, q + 1, q + w, q + w + 1
             dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             ok, first = _agree(key, ans, rng, qs, 4, gid[i], dist, rel)
-        if ok:
-            out[i] = first == 1
-        else:
-            todo[nt] = i
-            nt += 1
-    return out, todo[:nt]
+        out[i] = first if ok else -1
+    return out
 
 
 @numba.njit(**_JIT)

@@ -87,8 +87,15 @@ def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.
     py, px = np.divmod(np.asarray(pix, np.int64), w)
     key, rng, on = kernels.lattice_setup(py, px, facing, gid.astype(np.int32, copy=False), t,
                                          hp, wp)
-    out, todo = kernels.lattice_fill(py, px, facing, key, rng, on, cast(on), hp, wp,
-                                     np.float32(CONTINUITY_REL))
+    return _cast_unknown(kernels.lattice_fill(py, px, facing, key, rng, on, cast(on), hp, wp,
+                                              np.float32(CONTINUITY_REL)), cast)
+
+
+def _cast_unknown(answer: np.ndarray, cast) -> np.ndarray:
+    """(N,) bool visibility from kernel answers (1 lit, 0 not, -1 unknown): the unknown
+    ones cast their own rays."""
+    out = answer == 1
+    todo = np.flatnonzero(answer < 0)
     out[todo] = cast(todo)
     return out
 
@@ -135,9 +142,8 @@ def sun_visible_from(rc, other: SunMap, facing: np.ndarray, gid: np.ndarray, t: 
     o = other.T_world_cam[:3, 3].astype(np.float32)
     K = other.K
     w, h = other.size
-    out, todo = kernels.sun_from_other_view(
+    answer = kernels.sun_from_other_view(
         p_w, facing, gid.astype(np.int32, copy=False), other.key, other.answer, other.range,
         w, h, R_cw, o, np.float32(K[0, 0]), np.float32(K[1, 1]), np.float32(K[0, 2]),
         np.float32(K[1, 2]), np.float32(CONTINUITY_REL))
-    out[todo] = _unoccluded_at(rc, todo, p_w, g, t, sun, nthreads)
-    return out
+    return _cast_unknown(answer, lambda idx: _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads))
