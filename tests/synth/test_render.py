@@ -255,7 +255,8 @@ def test_paint_wear_is_subtle_object_anchored_and_fades_with_footprint():
     rng = np.random.default_rng(0)
     n = 20000
     p = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
-    nrm = M.normalize(rng.normal(size=(n, 3)).astype(np.float32))
+    nrm = rng.normal(size=(n, 3)).astype(np.float32)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     white = M.MATERIAL_INDEX["white_paint"]
     mat = np.full(n, white, np.int64)
     base = M.MATERIALS["white_paint"].diffuse[0]

@@ -86,16 +86,6 @@ MARKER_CELL = 0.012
 """Side in metres of one black-or-white marker cell."""
 
 
-def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of (N, 3) arrays (einsum: far faster than sum(axis=1))."""
-    return np.einsum("ij,ij->i", a, b)
-
-
-def normalize(a: np.ndarray) -> np.ndarray:
-    """Rows of (N, 3) ``a`` scaled to unit length."""
-    return a / (np.sqrt(dot(a, a)) + np.float32(1e-12))[:, None]
-
-
 def rows_times(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     """``a @ m.T`` for (N, C) float32 rows and a (D, C) matrix: (N, D) float32.
 

@@ -42,19 +42,13 @@ CONTINUITY_REL = 0.005
 their mean (a step or another part of the object in between casts its own ray)."""
 
 
-def unoccluded(rc, p_w: np.ndarray, g: np.ndarray, t: np.ndarray, sun: np.ndarray,
-               nthreads: int) -> np.ndarray:
-    """(N,) bool: the sun is visible from surface points (N, 3) with face normals g (N, 3).
+def _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads) -> np.ndarray:
+    """(M,) bool: the sun is visible from the hits ``idx`` (M,) of the surface points
+    p_w (N, 3) with face normals g (N, 3) (gathered as the rays are built).
 
     t: (N,) range from the camera in metres (sets the start offset); sun: (3,) unit
     direction towards the sun; all float32, world frame.
     """
-    return _unoccluded_at(rc, np.arange(len(p_w)), p_w, g, t, sun, nthreads)
-
-
-def _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads) -> np.ndarray:
-    """``unoccluded`` of the points ``idx`` (M,) of p_w, g and t (gathered as the rays
-    are built)."""
     if len(idx) == 0:
         return np.zeros(0, bool)
     # Start above the surface, range-scaled.
