@@ -188,3 +188,63 @@ def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
     assert "no helper process has started" in run.stderr
     for scene in ("scene_00000", "scene_00001"):
         assert len(list((tmp_path / "rec" / scene / "gt" / "frames").glob("*.json"))) == 3
+
+
+def test_a_helper_that_dies_fails_the_run_at_once(tmp_path, monkeypatch):
+    # The helper is killed (as the kernel's OOM killer would) right after drawing a
+    # frame: the run must fail with a clear error as soon as this process has
+    # rendered the rest, not wait for a frame that never comes.
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    real = gen._render_one
+    killed = []
+
+    def render_one(frame):
+        if not killed:
+            nxt = gen._W["shared"][0]
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not killed:
+                with nxt.get_lock():  # the helper cannot be holding it while we do
+                    if nxt.value >= 2:  # it drew frame 1 and is rendering it
+                        for p in mp.active_children():
+                            if p.name == "orbitsight-helper":
+                                os.kill(p.pid, signal.SIGKILL)
+                                killed.append(p.pid)
+                time.sleep(0.01)
+            assert killed, "the helper never drew a frame"
+        return real(frame)
+
+    monkeypatch.setattr(gen, "_render_one", render_one)
+    t0 = time.monotonic()
+    with pytest.raises(OrbitsightError, match="the helpers exited"):
+        generate(tmp_path / "rec", GenerateOptions(seed=4, frames=4, image_size=(96, 72),
+                                                   workers=2, progress=False))
+    assert time.monotonic() - t0 < gen.HELPER_STALL_S
+    assert not (tmp_path / "rec").exists()
+    assert (tmp_path / ".rec.partial").is_dir()
+
+
+def test_a_helpers_error_is_raised_here(tmp_path):
+    # A helper that fails (here: the scene file it loads is not a pickle) sends its
+    # error back; this process raises it, with the helper's traceback as a note.
+    import pickle
+    import time
+
+    from orbitsight.io.rig import default_rig
+
+    (tmp_path / gen.SCENE_FILE).write_bytes(b"not a pickle")
+    helpers = gen._Helpers(2)
+    try:
+        epoch = helpers.next_recording(default_rig(0.12, (96, 72)), tmp_path, False, [0, 1])
+        deadline = time.monotonic() + 120
+        with pytest.raises(pickle.UnpicklingError) as err:
+            while time.monotonic() < deadline:
+                helpers.check(epoch)
+                time.sleep(0.02)
+        assert any("in a helper process" in n for n in err.value.__notes__)
+    finally:
+        helpers.close()
+    assert helpers.alive() == []

@@ -18,6 +18,7 @@ import shutil
 import sys
 import threading
 import time
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -160,7 +161,7 @@ def _draw(n: int, render_item, after_item=None) -> int:
     mine = _W["epoch"]
     k = 0
     while True:
-        with nxt.get_lock():
+        with _locked(nxt):
             if epoch.value != mine:
                 return k
             i = nxt.value
@@ -168,11 +169,25 @@ def _draw(n: int, render_item, after_item=None) -> int:
         if i >= n:
             return k
         render_item(i)
-        with done.get_lock():
+        with _locked(done):
             done.value += 1
         k += 1
         if after_item is not None:
             after_item()
+
+
+@contextlib.contextmanager
+def _locked(value):
+    """Hold the lock of a shared counter; fail, rather than wait for ever, when a
+    process that died holding it never gives it back."""
+    lock = value.get_lock()
+    if not lock.acquire(timeout=HELPER_STALL_S):
+        raise OrbitsightError(f"a shared frame counter stayed locked for {HELPER_STALL_S:.0f} s "
+                              "(a helper process died holding it?)")
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def _render_shared(todo: list[int], on_frame=None) -> int:
@@ -190,6 +205,14 @@ def _helper_context():
     return ctx
 
 
+HELPER_START_WAIT_S = 300.0
+"""How long closing the helpers waits for a start still under way (a cold kernel
+cache makes the forkserver compile the kernels first)."""
+
+HELPER_STOP_WAIT_S = 10.0
+"""How long a helper asked to stop may take to finish its frame before it is killed."""
+
+
 class _Helpers:
     """``n`` helper processes that render frames beside this one, kept for a whole
     ``generate()`` call so later recordings (``--scenes``) find them running.
@@ -200,6 +223,10 @@ class _Helpers:
     shared counter, so fast and slow ones share the work out by themselves.  Each
     casts rays with cores // workers threads: 2 x 2 threads on two cores measured
     slower than 2 x 1.
+
+    Plain processes, each with a pipe, rather than a ``multiprocessing.Pool``: every
+    wait on them is bounded, a helper that dies is seen at once, and closing them
+    cannot hang on a lock that a killed helper held.
     """
 
     def __init__(self, workers: int):
@@ -210,13 +237,28 @@ class _Helpers:
         # next item, items done, the recording's epoch, helpers started
         self.shared = tuple(ctx.Value("q", 0) for _ in range(4))
         self.noted = False
-        self._pool = None
+        self._lock = threading.Lock()
+        self._procs: list = []  # (process, this process's end of its pipe), once started
+        self._task = None  # the current recording's task, for helpers that start late
+        self._closing = False
         self._error: BaseException | None = None
 
         def start():
             try:
-                self._pool = ctx.Pool(self.n, _init_helper, (self.ray_threads, self.shared))
-            except BaseException as e:  # re-raised in this process's thread by pool()
+                for _ in range(self.n):
+                    here, there = ctx.Pipe()
+                    proc = ctx.Process(target=_helper_main, name="orbitsight-helper",
+                                       args=(there, self.ray_threads, self.shared), daemon=True)
+                    proc.start()
+                    there.close()
+                    with self._lock:
+                        if self._closing:
+                            _stop([(proc, here)])
+                            return
+                        self._procs.append((proc, here))
+                        if self._task is not None:
+                            _send(here, self._task)
+            except BaseException as e:  # reported by check()
                 self._error = e
 
         # The environment holds until close(): the start thread (and a forkserver it
@@ -226,56 +268,131 @@ class _Helpers:
         self._starter = threading.Thread(target=start, daemon=True)
         self._starter.start()
 
-    def pool(self):
-        """The started pool; waits for the start and re-raises its error."""
-        self._starter.join()
-        if self._error is not None:
-            raise self._error
-        return self._pool
-
-    def next_recording(self) -> int:
-        """Start a new recording's counters; returns its epoch (stale tasks skip it)."""
+    def next_recording(self, rig: Rig, root: Path, depth: bool, todo: list[int]) -> int:
+        """Start a new recording: reset the counters and hand its task to every helper
+        (and to those that start later); returns its epoch (stale tasks skip it)."""
         nxt, done, epoch, _ = self.shared
-        with nxt.get_lock():
+        with _locked(nxt):
             epoch.value += 1
             nxt.value, done.value = 0, 0
-            return epoch.value
+            e = epoch.value
+        with self._lock:
+            self._task = (rig, str(root), depth, todo, e)
+            for _, conn in self._procs:
+                _send(conn, self._task)
+        return e
+
+    def end_recording(self) -> None:
+        """Stop helpers drawing frames of the current recording (after an error)."""
+        nxt, _, epoch, _ = self.shared
+        with _locked(nxt):
+            epoch.value += 1
+        with self._lock:
+            self._task = None
+
+    def check(self, epoch: int) -> None:
+        """Raise the error a helper met in recording ``epoch``; say once if none started."""
+        with self._lock:
+            procs = list(self._procs)
+        for _, conn in procs:
+            while True:
+                try:
+                    if not conn.poll():
+                        break
+                    kind, e, exc, tb = conn.recv()
+                except (EOFError, OSError):
+                    break  # the helper has gone; alive() tells
+                if kind == "error" and e == epoch:
+                    exc.add_note(f"in a helper process:\n{tb}")
+                    raise exc
+
+    def alive(self) -> list[int | None]:
+        """Exit codes of the started helpers (None while one runs)."""
+        with self._lock:
+            return [p.exitcode for p, _ in self._procs]
 
     def note_not_started(self) -> None:
         """Say once that no helper has started (this process rendered alone)."""
-        if not self.noted:
-            print("orbitsight generate: no helper process has started yet, so this process "
-                  "rendered the recording alone (helpers cannot start when the program is "
-                  "read from stdin)", file=sys.stderr)
-            self.noted = True
+        if self.noted:
+            return
+        self.noted = True
+        why = (f"they could not be started: {self._error}" if self._error is not None else
+               "helpers cannot start when the program is read from stdin")
+        print("orbitsight generate: no helper process has started yet, so this process "
+              f"rendered the recording alone ({why})", file=sys.stderr)
 
     def close(self) -> None:
-        self._starter.join()
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        """Stop the helpers: each finishes its frame; one that does not is killed."""
+        with self._lock:
+            self._closing = True
+            procs, self._procs = self._procs, []
+        _stop(procs)
+        self._starter.join(HELPER_START_WAIT_S)
+        with self._lock:  # a helper that started meanwhile stopped itself in start()
+            late, self._procs = self._procs, []
+        _stop(late)
         if self._env is not None:
             self._env.__exit__(None, None, None)
             self._env = None
 
 
-def _init_helper(ray_threads: int, shared) -> None:
+def _send(conn, msg) -> None:
+    try:
+        conn.send(msg)
+    except OSError:
+        pass  # the helper has gone: alive() says so
+
+
+def _stop(procs) -> None:
+    """Ask helper processes to stop, then wait; kill those still running after
+    HELPER_STOP_WAIT_S."""
+    for _, conn in procs:
+        _send(conn, None)
+    deadline = time.monotonic() + HELPER_STOP_WAIT_S
+    for proc, _ in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+    for proc, conn in procs:
+        if proc.exitcode is None:
+            proc.kill()
+            proc.join(5.0)
+        conn.close()
+
+
+def _helper_main(conn, ray_threads: int, shared) -> None:
+    """A helper process: render the frames it draws of each recording it is handed,
+    until it is told to stop (None) or this process's end of the pipe closes."""
+    import signal
+
     from orbitsight.synth import render
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     render.NTHREADS = ray_threads
     _W["shared"] = shared
     started = shared[3]
-    with started.get_lock():
+    with _locked(started):
         started.value += 1
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        try:
+            _helper_task(*task)
+        except BaseException as exc:
+            try:
+                pickle.dumps(exc)
+            except Exception:
+                exc = RuntimeError(repr(exc))
+            _send(conn, ("error", task[-1], exc, traceback.format_exc()))
 
 
 SCENE_FILE = ".scene.pickle"
 """The scene of a recording being made, for its helpers, in its ``.partial`` folder.
 
-Helpers load it rather than receive it through the pool's pipe: a task of a few
-megabytes fills the pipe, and a pool whose helpers never read it (they never
-started) then cannot be terminated."""
+Helpers load it rather than receive it through the pipe: a recording's task stays
+a few kilobytes however big its scene is."""
 
 
 def _helper_task(rig: Rig, root: str, depth: bool, todo: list[int], epoch: int) -> int:
@@ -283,8 +400,13 @@ def _helper_task(rig: Rig, root: str, depth: bool, todo: list[int], epoch: int) 
     if _W["shared"][2].value != epoch:
         return 0  # a late task: its recording is finished (its folder may be gone)
     if _W.get("epoch") != epoch:
-        with open(Path(root) / SCENE_FILE, "rb") as fh:
-            scene = pickle.load(fh)
+        try:
+            with open(Path(root) / SCENE_FILE, "rb") as fh:
+                scene = pickle.load(fh)
+        except FileNotFoundError:
+            if _W["shared"][2].value != epoch:
+                return 0  # the recording finished while this helper was getting to it
+            raise
         _W.update(scene=scene, rig=rig, root=Path(root), depth=depth, epoch=epoch)
     return _render_shared(todo)
 
@@ -303,60 +425,56 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
     if own:
         helpers = _Helpers(opts.workers)
     nxt, done, _, started = helpers.shared
-    epoch = helpers.next_recording()
     shown = [0]
-    jobs: list = []
-
-    def dispatch_tasks():
-        tmp = root / (SCENE_FILE + ".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(scene, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        tmp.replace(root / SCENE_FILE)
-        jobs.extend(helpers.pool().apply_async(
-            _helper_task, (rig, str(root), opts.depth, todo, epoch)) for _ in range(helpers.n))
-
-    dispatch = threading.Thread(target=dispatch_tasks, daemon=True)
+    tmp = root / (SCENE_FILE + ".tmp")
+    with open(tmp, "wb") as fh:
+        pickle.dump(scene, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    tmp.replace(root / SCENE_FILE)
+    epoch = helpers.next_recording(rig, root, opts.depth, todo)
 
     def progress():
         n = done.value
         bar.update(n - shown[0])
         shown[0] = n
-        for job in list(jobs):
-            if job.ready() and not job.successful():
-                job.get()  # a helper failed: raise its error now
+        helpers.check(epoch)
 
     saved = render.NTHREADS, dict(_W)
     try:
-        dispatch.start()
         _W.update(scene=scene, rig=rig, root=Path(root), depth=opts.depth,
                   shared=helpers.shared, epoch=epoch)
         render.NTHREADS = helpers.ray_threads
         _render_shared(todo, progress)
-        dispatch.join()
-        helpers.pool()  # re-raises a failed start
         # Wait for the frames the helpers drew, not for their tasks: a helper that
-        # never started drew none (its task, if it ever runs, finds the epoch moved on).
+        # has not started drew none (its task, when it comes, finds the epoch moved on).
         last, since = done.value, time.monotonic()
         while done.value < len(todo):
             progress()
             time.sleep(0.02)
             if done.value != last:
                 last, since = done.value, time.monotonic()
+                continue
+            codes = helpers.alive()
+            if codes and all(c is not None for c in codes):
+                time.sleep(0.1)  # a last frame's count may still be on its way
+                if done.value == last:
+                    raise OrbitsightError(
+                        f"{root}: {len(todo) - done.value} frames drawn by helper processes "
+                        f"were not finished: the helpers exited (codes {codes})")
             elif time.monotonic() - since > HELPER_STALL_S:
                 raise OrbitsightError(
                     f"{root}: {len(todo) - done.value} frames drawn by helper processes "
-                    f"were not finished within {HELPER_STALL_S:.0f} s (a helper died?)")
+                    f"were not finished within {HELPER_STALL_S:.0f} s (a helper is stuck?)")
         progress()
         if started.value == 0:
             helpers.note_not_started()
     except BaseException:
+        helpers.end_recording()
         own = True  # helpers may still be drawing frames of this recording: stop them
         raise
     finally:
         render.NTHREADS = saved[0]
         _W.clear()
         _W.update(saved[1])
-        dispatch.join()
         if own:
             helpers.close()
 
