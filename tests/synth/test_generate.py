@@ -248,3 +248,25 @@ def test_a_helpers_error_is_raised_here(tmp_path):
     finally:
         helpers.close()
     assert helpers.alive() == []
+
+
+def test_helpers_load_open3d_without_its_plotly_viewer():
+    # The helpers' boot module keeps dash out (half a second of every helper start);
+    # Open3D must still import and cast rays with the stand-in in place.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import orbitsight.synth._helper_boot\n"
+        "import numpy as np, open3d as o3d\n"
+        "assert 'dash' not in sys.modules and 'plotly' not in sys.modules\n"
+        "rc = o3d.t.geometry.RaycastingScene()\n"
+        "rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy("
+        "o3d.geometry.TriangleMesh.create_box()))\n"
+        "r = o3d.core.Tensor(np.array([[0.5, 0.5, -1, 0, 0, 1]], np.float32))\n"
+        "print(rc.cast_rays(r)['t_hit'].numpy()[0])\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert float(run.stdout.split()[-1]) == pytest.approx(1.0)

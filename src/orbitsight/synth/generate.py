@@ -201,7 +201,8 @@ def _helper_context():
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
     if method == "forkserver":
-        ctx.set_forkserver_preload(["orbitsight.synth.generate", "orbitsight.synth.render"])
+        ctx.set_forkserver_preload(["orbitsight.synth._helper_boot", "orbitsight.synth.generate",
+                                    "orbitsight.synth.render"])
     return ctx
 
 
