@@ -146,11 +146,12 @@ def test_base_reflectance_is_the_table_with_wear(name):
     p = RNG.uniform(-2, 2, (n, 3)).astype(np.float32)
     nrm = _unit(n)
     fp = RNG.uniform(1e-4, 2e-2, n).astype(np.float32)
-    d, s, shin = kernels.base_reflectance(
+    d, s, shin, counts = kernels.base_reflectance(
         mat, p, nrm, fp, M._DIFFUSE, M._SPECULAR, M._SHININESS, M._WORN, M._IS_METAL, M._WEAR,
         np.float32(1 / M._WEAR_TEXEL), np.float32(M._WEAR_BRUSH),
         np.float32(M._WEAR_METAL_GAIN))
     np.testing.assert_array_equal(shin, M._SHININESS[mi])
+    assert counts[mi] == n and counts.sum() == n and len(counts) == len(M.MATERIAL_NAMES)
     if not M._WORN[mi]:
         np.testing.assert_array_equal(d, np.broadcast_to(M._DIFFUSE[mi], d.shape))
         np.testing.assert_array_equal(s, np.broadcast_to(M._SPECULAR[mi], s.shape))

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from orbitsight.errors import RecordingError
+from orbitsight.io.png import encode_png
 from orbitsight.io.rig import Rig, load_rig
 
 FRAME_RE = re.compile(r"^(\d{6})\.png$")
@@ -77,13 +78,13 @@ def write_json_atomic(path: Path, data, indent: int | None = None) -> None:
 
 
 def write_png_atomic(path: Path, image: np.ndarray) -> None:
-    """Write an 8-bit RGB/grey or 16-bit grey PNG; RGB arrays are given in RGB order."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    """Write an 8-bit RGB/grey or 16-bit grey PNG (``io.png``); RGB arrays are in RGB order."""
+    try:
+        data = encode_png(image)
+    except ValueError as e:
+        raise RecordingError(f"{path}: {e}") from None
     with atomic_path(path) as tmp:
-        # Level 1: PNG stays lossless; higher levels cost 3x the time for ~10 % less disk.
-        if not cv2.imwrite(str(tmp), image, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-            raise RecordingError(f"{path}: could not write the image")
+        tmp.write_bytes(data)
 
 
 def read_image(path: Path, expect_size: tuple[int, int] | None, depth: bool = False) -> np.ndarray:

@@ -27,17 +27,14 @@ from tqdm import tqdm
 
 from orbitsight import __version__
 from orbitsight.errors import OrbitsightError
-from orbitsight.io.recording import frame_name, write_json_atomic
+from orbitsight.io.recording import frame_name, write_json_atomic, write_png_atomic
 from orbitsight.io.rig import Rig, default_rig
 from orbitsight.synth.groundtruth import (
     GT_DEPTH_SCALE,
-    PNG_CAMERA,
-    PNG_DATA,
     build_coco,
     depth_to_u16,
     read_frame_records,
     write_frame_gt,
-    write_png,
 )
 
 #: Ranges of the optional lens distortion (OpenCV k1, k2, p1, p2): a mild
@@ -486,10 +483,10 @@ def _render_one(frame: int) -> int:
     scene, rig, root = _W["scene"], _W["rig"], _W["root"]
     fr = render_frame(scene, rig, frame)
     name = frame_name(frame)
-    write_png(root / "left" / name, fr.left_rgb, PNG_CAMERA)
-    write_png(root / "right" / name, fr.right_rgb, PNG_CAMERA)
+    write_png_atomic(root / "left" / name, fr.left_rgb)
+    write_png_atomic(root / "right" / name, fr.right_rgb)
     if _W["depth"]:
-        write_png(root / "depth" / name, depth_to_u16(fr.depth_left, rig.depth_scale), PNG_DATA)
+        write_png_atomic(root / "depth" / name, depth_to_u16(fr.depth_left, rig.depth_scale))
     write_frame_gt(root, fr, frame, frame / scene.fps)
     return frame
 

@@ -14,46 +14,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from orbitsight.errors import RecordingError
 from orbitsight.io.coco import coco_categories, coco_keypoints, encode_mask, mask_bbox
-from orbitsight.io.recording import atomic_path, frame_name, write_json_atomic
+from orbitsight.io.recording import atomic_path, frame_name, write_json_atomic, write_png_atomic
 
 #: Metres per unit of gt/depth: 0.1 mm, up to 6.5535 m; farther surfaces read 0.
 GT_DEPTH_SCALE = 1e-4
 TARGET_IDS = range(1, 100)
 OBSTACLE_IDS = range(101, 200)
-
-
-def _png_params(rle: bool) -> list[int]:
-    # zlib level 1 with the Sub filter: lossless, and measured fastest (and no larger)
-    # at 640x480; run-length matching suits the noisy camera images, not the id or
-    # depth images.  The filter option exists from OpenCV 4.11.
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
-    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
-    if rle:
-        params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
-    return params
-
-
-PNG_CAMERA = _png_params(rle=True)
-"""cv2.imwrite flags of the camera images (8-bit RGB with sensor noise)."""
-PNG_DATA = _png_params(rle=False)
-"""cv2.imwrite flags of the 16-bit instance and depth images."""
-
-
-def write_png(path: Path, image: np.ndarray, params: list[int]) -> None:
-    """Write (H, W, 3) RGB uint8 or (H, W) uint16 ``image`` to ``path`` as PNG, atomically."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    ok, data = cv2.imencode(".png", image, params)
-    if not ok:
-        raise RecordingError(f"{path}: could not encode the image")
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data.tobytes())
 
 
 def depth_to_u16(depth_m: np.ndarray, scale: float) -> np.ndarray:
@@ -111,8 +80,8 @@ def write_frame_gt(root: Path, fr, frame: int, time: float) -> dict:
     """Write one frame's ground truth; the JSON goes last, so it marks the frame done."""
     gt = Path(root) / "gt"
     name = frame_name(frame)
-    write_png(gt / "instances" / name, fr.instances_left.astype(np.uint16), PNG_DATA)
-    write_png(gt / "depth" / name, depth_to_u16(fr.depth_left, GT_DEPTH_SCALE), PNG_DATA)
+    write_png_atomic(gt / "instances" / name, fr.instances_left.astype(np.uint16))
+    write_png_atomic(gt / "depth" / name, depth_to_u16(fr.depth_left, GT_DEPTH_SCALE))
     rec = frame_record(fr, frame, time)
     write_json_atomic(gt / "frames" / name.replace(".png", ".json"), rec)
     return rec

@@ -318,7 +318,8 @@ def analytic_normals(shapes, face_part, prim, p_obj, g_obj, towards_g):
 def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, shininess_of,
                      worn_of, metal_of, wear_map, inv_texel, brush, metal_gain):
     """Per-pixel diffuse (N, 3), specular (N, 3) and shininess (N,) of material ids
-    ``mat_idx`` (N,), with the wear texture on worn materials (``materials.wear``).
+    ``mat_idx`` (N,), with the wear texture on worn materials (``materials.wear``),
+    and the number of pixels of each material (M,).
 
     The *_of arrays are the material table (per material id); wear_map: (S, S, 2)
     float32 tile (fine detail, coarse offsets), sampled tri-planarly in the object frame
@@ -331,6 +332,7 @@ def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, 
     diffuse = np.empty((n, 3), np.float32)
     specular = np.empty((n, 3), np.float32)
     shin = np.empty(n, np.float32)
+    counts = np.zeros(shininess_of.shape[0], np.int64)
     size = wear_map.shape[0]
     fsize = np.float32(size)
     inv_size = np.float32(1.0) / fsize
@@ -338,6 +340,7 @@ def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, 
     one = np.float32(1.0)
     for i in range(n):
         m = mat_idx[i]
+        counts[m] += 1
         shin[i] = shininess_of[m]
         f = one
         if worn_of[m]:
@@ -381,7 +384,7 @@ def base_reflectance(mat_idx, p_obj, n_obj, footprint, diffuse_of, specular_of, 
             if worn_of[m] and metal_of[m]:
                 s *= np.float32(0.6) + np.float32(0.4) * f
             specular[i, c] = s
-    return diffuse, specular, shin
+    return diffuse, specular, shin, counts
 
 
 @numba.njit(**_JIT)

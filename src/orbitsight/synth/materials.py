@@ -86,17 +86,26 @@ MARKER_CELL = 0.012
 """Side in metres of one black-or-white marker cell."""
 
 
-def rows_times(a: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """``a @ m.T`` for (N, C) float32 rows and a (D, C) matrix: (N, D) float32.
+def rows_times(a: np.ndarray, m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``a @ m.T`` for (N, C) float32 rows and a (D, C) matrix: (N, D) float32; a
+    (D, C + 1) matrix adds its last column (an affine map).  ``out``: a C-contiguous
+    (N, D) float32 array to write into.
 
     Through cv2.transform rather than BLAS: OpenBLAS threads make these tall, thin
     products several times slower, and ten times slower when the cores are busy.
     """
     n, c = a.shape
     m = np.asarray(m, np.float32)
+    d = m.shape[0]
     if n == 0:
-        return np.empty((0, m.shape[0]), np.float32)
-    return cv2.transform(np.ascontiguousarray(a, np.float32).reshape(n, 1, c), m).reshape(n, -1)
+        return np.empty((0, d), np.float32) if out is None else out
+    src = np.ascontiguousarray(a, np.float32).reshape(n, 1, c)
+    if out is None:
+        return cv2.transform(src, m).reshape(n, d)
+    if out.shape != (n, d) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"rows_times: out must be C-contiguous ({n}, {d}) float32")
+    cv2.transform(src, m, dst=out.reshape(n, 1, d))
+    return out
 
 
 def _hash2(i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -237,12 +246,11 @@ def surface_properties(
     p_obj = np.ascontiguousarray(p_obj, np.float32)
     n_obj = np.ascontiguousarray(n_obj, np.float32)
     footprint = np.ascontiguousarray(footprint, np.float32)
-    diffuse, specular, shin = kernels.base_reflectance(
+    diffuse, specular, shin, counts = kernels.base_reflectance(
         mat_idx, p_obj, n_obj, footprint, _DIFFUSE, _SPECULAR, _SHININESS, _WORN, _IS_METAL,
         _WEAR, np.float32(1.0 / _WEAR_TEXEL), np.float32(_WEAR_BRUSH),
         np.float32(_WEAR_METAL_GAIN))
     n_out = n_obj
-    counts = np.bincount(mat_idx, minlength=len(MATERIAL_NAMES))
     for mi in np.nonzero(counts * _TEXTURED)[0]:
         sel = np.nonzero(mat_idx == mi)[0]
         m = MATERIALS[MATERIAL_NAMES[mi]]

@@ -207,10 +207,14 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
             continue
         Rk = None if np.array_equal(poses[k], np.eye(4)) else poses[k][:3, :3].astype(np.float32)
         groups.append((a, b, Rk))
-        Rt = None if Rk is None else np.ascontiguousarray(Rk.T)
-        p_o = p_w[a:b] if Rk is None else rows_times(
-            p_w[a:b] - poses[k][:3, 3].astype(np.float32), Rt)
-        g_o = g[a:b] if Rk is None else rows_times(g[a:b], Rt)
+        p_o = p_obj[a:b]
+        if Rk is None:
+            p_o[:] = p_w[a:b]
+            g_o = g[a:b]
+        else:
+            to_obj = invert_transform(poses[k])[:3].astype(np.float32)
+            rows_times(p_w[a:b], to_obj, out=p_o)
+            g_o = rows_times(g[a:b], to_obj[:, :3])
         if obj.vertex_normals_obj is not None:
             n_o = kernels.smooth_normals(obj.faces, obj.vertex_normals_obj, prim[a:b], uvs_all,
                                          hi[a:b], g_o)
@@ -220,7 +224,7 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
                                            True)
         else:
             n_o = g_o
-        p_obj[a:b], n_obj[a:b] = p_o, n_o
+        n_obj[a:b] = n_o
         mats[a:b] = np.take(obj.face_material, prim[a:b])
     # Pixel footprint on the surface: range over focal length, stretched by obliquity.
     footprint = th * np.float32(1.0 / K[0, 0]) / np.maximum(np.abs(g_dot_d), np.float32(0.25))
