@@ -182,10 +182,15 @@ def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
         "from orbitsight.synth.generate import GenerateOptions, generate\n"
         f"generate({str(tmp_path / 'rec')!r}, GenerateOptions(frames=3, scenes=2, seed=3, "
         "image_size=(96, 72), workers=2, progress=False))\n")
-    run = subprocess.run([sys.executable, "-"], input=script, text=True, capture_output=True,
-                         timeout=240)
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert "no helper process has started" in run.stderr
+    # stderr to a file, not a pipe: a process left behind holding the pipe would make
+    # subprocess.run wait for it even after the timeout.
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as err:
+        run = subprocess.run([sys.executable, "-"], input=script.encode(), stdout=err,
+                             stderr=err, timeout=240)
+    stderr = log.read_text()
+    assert run.returncode == 0, stderr[-2000:]
+    assert "no helper process has started" in stderr
     for scene in ("scene_00000", "scene_00001"):
         assert len(list((tmp_path / "rec" / scene / "gt" / "frames").glob("*.json"))) == 3
 
