@@ -174,7 +174,7 @@ def test_helpers_kept_across_recordings_give_the_same_dataset(tmp_path):
 
 def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
     # A program read from stdin cannot be re-imported by the forkserver's children, so
-    # no helper ever starts: this process renders every frame and says so.
+    # no helper is started: this process renders every frame and says so.
     import subprocess
     import sys
 
@@ -190,7 +190,8 @@ def test_helpers_that_cannot_start_do_not_hang_the_run(tmp_path):
                              stderr=err, timeout=240)
     stderr = log.read_text()
     assert run.returncode == 0, stderr[-2000:]
-    assert "no helper process has started" in stderr
+    assert "rendering in this process alone: helper processes cannot import" in stderr
+    assert stderr.count("rendering in this process alone") == 1  # said once, not per scene
     for scene in ("scene_00000", "scene_00001"):
         assert len(list((tmp_path / "rec" / scene / "gt" / "frames").glob("*.json"))) == 3
 
@@ -230,6 +231,15 @@ def test_a_helper_that_dies_fails_the_run_at_once(tmp_path, monkeypatch):
     assert time.monotonic() - t0 < gen.HELPER_STALL_S
     assert not (tmp_path / "rec").exists()
     assert (tmp_path / ".rec.partial").is_dir()
+
+
+def test_a_short_run_says_nothing_about_helpers_still_starting(tmp_path, capsys):
+    # One small frame is done long before a helper could start: nothing failed, so
+    # nothing is said.
+    generate(tmp_path / "rec", GenerateOptions(seed=2, frames=2, image_size=(64, 48),
+                                               workers=2, progress=False))
+    assert "alone" not in capsys.readouterr().err
+    assert len(list((tmp_path / "rec" / "gt" / "frames").glob("*.json"))) == 2
 
 
 def test_a_helpers_error_is_raised_here(tmp_path):

@@ -240,6 +240,13 @@ class _Helpers:
         self._task = None  # the current recording's task, for helpers that start late
         self._closing = False
         self._error: BaseException | None = None
+        self._env = None
+        unimportable = _unimportable_main()
+        if unimportable is not None:
+            self._note(f"helper processes cannot import this program ({unimportable})")
+            self.n = 0
+            self._starter = None
+            return
 
         def start():
             try:
@@ -256,7 +263,7 @@ class _Helpers:
                         self._procs.append((proc, here))
                         if self._task is not None:
                             _send(here, self._task)
-            except BaseException as e:  # reported by check()
+            except BaseException as e:  # reported by note_failed()
                 self._error = e
 
         # The environment holds until close(): the start thread (and a forkserver it
@@ -309,15 +316,20 @@ class _Helpers:
         with self._lock:
             return [p.exitcode for p, _ in self._procs]
 
-    def note_not_started(self) -> None:
-        """Say once that no helper has started (this process rendered alone)."""
-        if self.noted:
+    def note_failed(self) -> None:
+        """Say once when no helper could start (so this process rendered alone)."""
+        if self._error is not None:
+            self._note(f"they could not be started: {self._error}")
             return
-        self.noted = True
-        why = (f"they could not be started: {self._error}" if self._error is not None else
-               "helpers cannot start when the program is read from stdin")
-        print("orbitsight generate: no helper process has started yet, so this process "
-              f"rendered the recording alone ({why})", file=sys.stderr)
+        codes = self.alive()
+        if codes and all(c is not None for c in codes) and self.shared[3].value == 0:
+            self._note(f"they exited as they started, exit codes {codes}")
+
+    def _note(self, why: str) -> None:
+        if not self.noted:
+            self.noted = True
+            print(f"orbitsight generate: rendering in this process alone: {why}",
+                  file=sys.stderr)
 
     def close(self) -> None:
         """Stop the helpers: each finishes its frame; one that does not is killed."""
@@ -325,13 +337,30 @@ class _Helpers:
             self._closing = True
             procs, self._procs = self._procs, []
         _stop(procs)
-        self._starter.join(HELPER_START_WAIT_S)
+        if self._starter is not None:
+            self._starter.join(HELPER_START_WAIT_S)
         with self._lock:  # a helper that started meanwhile stopped itself in start()
             late, self._procs = self._procs, []
         _stop(late)
         if self._env is not None:
             self._env.__exit__(None, None, None)
             self._env = None
+
+
+def _unimportable_main() -> str | None:
+    """Why helper processes could not import this program's main module, or None.
+
+    The forkserver's (and spawn's) children run the main module again by its path,
+    unless it was run as a module (``-m``); a program read from stdin (path
+    ``<stdin>``) has no file to run, and each child would fail as it starts.
+    """
+    main = sys.modules.get("__main__")
+    if getattr(getattr(main, "__spec__", None), "name", None) is not None:
+        return None
+    path = getattr(main, "__file__", None)
+    if path is None or os.path.exists(path):
+        return None  # an interactive session (children skip the main module), or a file
+    return f"its main module {path!r} is not a file; a program read from stdin?"
 
 
 def _send(conn, msg) -> None:
@@ -464,7 +493,7 @@ def _render_parallel(scene, rig: Rig, root: Path, opts: GenerateOptions, todo: l
                     f"were not finished within {HELPER_STALL_S:.0f} s (a helper is stuck?)")
         progress()
         if started.value == 0:
-            helpers.note_not_started()
+            helpers.note_failed()
     except BaseException:
         helpers.end_recording()
         own = True  # helpers may still be drawing frames of this recording: stop them
