@@ -70,7 +70,38 @@ def bench_generation(frames: int = 40) -> str:
     ]
     lines += [f"| {what} | {w} | {n} | {dt:.2f} | {fps:.2f} | {note} |"
               for what, w, n, dt, fps, note in rows]
+    lines += ["", f"(Speed check of the machine in the same run: {ray_cast_reference_ms():.1f} ms "
+              "for Open3D to cast the 307,200 primary rays of one view of the benchmark scene on "
+              "one thread, best of 5. The VM's speed drifts by 10-15 %; this number moves with "
+              "it, so runs can be compared.)"]
     return "\n".join(lines)
+
+
+def ray_cast_reference_ms(repeats: int = 5) -> float:
+    """Best time, ms, of one fixed ray cast: frame 1's left-view primary rays of the
+    benchmark scene (seed 1234, 640x480), one thread.  The code path is Open3D's
+    alone, so it only changes when the machine does."""
+    import numpy as np
+    import open3d.core as o3c
+
+    from orbitsight.io.rig import default_rig
+    from orbitsight.synth import kernels, render
+    from orbitsight.synth.scene import SceneConfig, sample_scene
+
+    rig = default_rig(image_size=(640, 480))
+    scene = sample_scene(1234, SceneConfig(), 2, rig)
+    T = scene.T_world_cam[1]
+    rays, _ = kernels.primary_rays(render.camera_rays(rig.K_left, rig.dist_left, rig.image_size),
+                                   T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32))
+    rc = render._raycasting_scene(scene.objects, [ob.pose(scene.time(1)) for ob in scene.objects])
+    rays = o3c.Tensor.from_numpy(rays)
+    rc.cast_rays(rays, nthreads=1)  # builds the BVH
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        rc.cast_rays(rays, nthreads=1)
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best
 
 
 def bench_depth_stage(frames: int = 20) -> str:
