@@ -107,6 +107,9 @@ def test_interrupted_run_looks_incomplete_then_resumes(recording, tmp_path, monk
     monkeypatch.setattr(gen, "_render_one", flaky)
     with pytest.raises(KeyboardInterrupt):
         generate(out, GenerateOptions(seed=11, depth=True, workers=workers, **SMALL))
+    import multiprocessing as mp
+
+    assert not [p for p in mp.active_children() if p.name == "orbitsight-helper"]
     assert not out.exists()
     assert (tmp_path / ".rec.partial").is_dir()
     monkeypatch.setattr(gen, "_render_one", real)
