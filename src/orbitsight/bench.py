@@ -137,7 +137,7 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
     return "\n".join(parts)
 
 
-def mincut_iou(recording: Path, oracle_cfg) -> tuple[int, float, float]:
+def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float]:
     """(n, mean IoU of the detector's masks, mean IoU after min-cut) against the truth."""
     import numpy as np
 
@@ -154,7 +154,8 @@ def mincut_iou(recording: Path, oracle_cfg) -> tuple[int, float, float]:
         gt = {d.extra["gt_instance_id"]: d.mask for d in truth(f)}
         for det in degraded(f):
             lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
-            ref = refine_mask(det, depth, lifted)
+            ref = refine_mask(det, depth, lifted, image=rec.left(f),
+                              **({} if cfg is None else {"cfg": cfg}))
             g = gt[det.extra["gt_instance_id"]]
             final = ref.mask if ref.mask.any() else det.mask
             before.append((det.mask & g).sum() / max((det.mask | g).sum(), 1))

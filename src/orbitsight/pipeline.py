@@ -99,7 +99,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             outcome = Skip(f"score below {cfg.min_fit_score:g}", i)
         else:
             lifted = lift_keypoints(det, depth, cfg.lift, K=rec.rig.K_left, dist=rec.rig.dist_left)
-            refined = refine_mask(det, depth, lifted, cfg.mincut)
+            refined = refine_mask(det, depth, lifted, cfg.mincut, image=left)
             if refined.mask.any():
                 final_mask = refined.mask
             t_refined = time.perf_counter()

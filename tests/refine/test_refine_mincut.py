@@ -91,3 +91,43 @@ def test_mask_without_depth_inside_a_valid_neighbourhood_is_empty():
     det = Detection(4, "grapple_fixture", 1.0, mask, np.zeros((6, 3)))
     ref = refine_mask(det, depth, lift_keypoints(det, depth))
     assert not ref.mask.any() and ref.points_cam.shape == (0, 3)
+
+
+@pytest.mark.parametrize("cls", ["oru_box", "solar_panel", "fuel_tank"])
+def test_stereo_holes_on_lit_faces_keep_their_label_and_the_dark_sky_is_cut(cls):
+    # Stereo finds no depth on a textureless face: here a band across the object has
+    # none, running out to the sky, which has no depth either.  Given the image, the
+    # band's lit pixels keep the mask's label, and the mask's dilation into the black
+    # sky is still cut; without the image the band is lost.
+    import dataclasses
+
+    fr, _, _ = S.scene(cls, 0, neighbour=False)
+    true = fr.instances_left == 1
+    det = S.detection(fr, np.random.default_rng(0), mask_mode="dilate")
+    ys, _ = np.nonzero(true)
+    rows = np.arange(true.shape[0])[:, None]
+    band = true & (np.abs(rows - np.median(ys)) < 0.15 * (ys.max() - ys.min()))
+    depth = dataclasses.replace(S.depth_frame(np.where(band, 0.0, fr.depth_left)),
+                                source="stereo")
+    lifted = lift_keypoints(det, depth)
+    with_image = refine_mask(det, depth, lifted, image=fr.left_rgb)
+    without = refine_mask(det, depth, lifted)
+    lit_band = band & (fr.left_rgb.max(axis=2) > 8)
+    assert lit_band.sum() > 0.5 * band.sum() and with_image.mask[lit_band].all()
+    # the dilation lies on the dark sky: the image keeps none of it
+    assert not (with_image.mask & ~without.mask & ~true).any()
+    assert S.iou(with_image.mask, true) > 0.95 > S.iou(without.mask, true)
+    # sensor depth: a hole is no return, so the image changes nothing
+    sensor = S.depth_frame(np.where(band, 0.0, fr.depth_left))
+    assert np.array_equal(refine_mask(det, sensor, lifted, image=fr.left_rgb).mask,
+                          refine_mask(det, sensor, lifted).mask)
+
+
+def test_an_image_of_another_size_is_refused():
+    fr, _, _ = S.scene("oru_box", 0)
+    det = S.detection(fr, np.random.default_rng(0), mask_mode="clean")
+    import dataclasses
+
+    depth = dataclasses.replace(S.depth_frame(fr.depth_left), source="stereo")
+    with pytest.raises(ValueError, match="image shape"):
+        refine_mask(det, depth, lift_keypoints(det, depth), image=fr.left_rgb[:-1])

@@ -103,6 +103,12 @@ class MinCutConfig:
     """Edges shorter than this many sigmas connect the core to the keypoints."""
     fill_px: int = 3
     """Half size of the closing that lets depth-less pixels inside the mask stay foreground."""
+    sky_level: int = 8
+    """With stereo depth and the left image given to ``refine_mask``, mask pixels
+    without depth brighter than this (brightest channel, 0-255) keep their 2-D label:
+    stereo finds no depth on a lit textureless face either, while the black sky
+    stays dark.  Sensor depth has no such ambiguity (a hole is no return), so the
+    rule does not apply to it.  0: off."""
     sparse_density: float = 0.5
     """Where fewer than this fraction of the mask's pixels have depth (textureless
     surfaces give stereo little to match), the mask's pixels without depth keep
@@ -139,6 +145,7 @@ def refine_mask(
     depth: DepthFrame,
     lifted: LiftedKeypoints,
     cfg: MinCutConfig = MinCutConfig(),
+    image: np.ndarray | None = None,
 ) -> RefinedObject:
     """Min-cut refinement of ``det.mask`` (H, W) on ``depth`` (left camera).
 
@@ -159,8 +166,14 @@ def refine_mask(
     X0, X1 = max(xs.min() - m, 0), min(xs.max() + m + 1, w)
     lp = lifted.points_cam[lifted.valid] if lifted is not None else np.zeros((0, 3))
     lw = lifted.weight[lifted.valid] if lifted is not None else np.zeros(0)
+    lit = None
+    if image is not None and cfg.sky_level > 0 and depth.source == "stereo":
+        if image.shape[:2] != (h, w):
+            raise ValueError(f"image shape {image.shape[:2]} differs from depth shape {(h, w)}")
+        win_img = image[Y0:Y1, X0:X1]
+        lit = (win_img.max(axis=2) if win_img.ndim == 3 else win_img) > cfg.sky_level
     win = _refine_window(mask[Y0:Y1, X0:X1], depth.depth[Y0:Y1, X0:X1],
-                         depth.points_cam[Y0:Y1, X0:X1], det.class_name, lp, lw, cfg)
+                         depth.points_cam[Y0:Y1, X0:X1], det.class_name, lp, lw, cfg, lit)
     if win is None:
         return _empty((h, w))
     refined = np.zeros((h, w), bool)
@@ -168,7 +181,7 @@ def refine_mask(
     return RefinedObject(mask=refined, points_cam=win[1])
 
 
-def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
+def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None):
     """The min-cut on one window: (refined mask, (N, 3) points) or None if no depth."""
     h, w = mask.shape
     valid = np.isfinite(zimg) & (zimg > 0)
@@ -305,4 +318,6 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg):
             if interior.any():
                 _, (iy, ix) = distance_transform_edt(~(region & valid), return_indices=True)
                 keep_2d |= interior & fg_valid[iy, ix]
+    if lit is not None:
+        keep_2d |= hole & lit
     return fg_valid | keep_2d, points[fg_valid].astype(np.float64)
