@@ -131,3 +131,24 @@ def test_an_image_of_another_size_is_refused():
     depth = dataclasses.replace(S.depth_frame(fr.depth_left), source="stereo")
     with pytest.raises(ValueError, match="image shape"):
         refine_mask(det, depth, lift_keypoints(det, depth), image=fr.left_rgb[:-1])
+
+
+def test_a_keypoint_on_a_part_apart_from_the_body_does_not_cut_the_body(tmp_path):
+    # Generated scene seed 12, exact depth: the antenna dish's only confident keypoint
+    # lies on its feed, which few core nodes are 3-D connected to.  Seeding just
+    # those cut the clean mask down to IoU 0.04; the whole core must seed instead.
+    from orbitsight.detect.oracle import OracleDetector
+    from orbitsight.io.recording import Recording
+    from orbitsight.stereo import depth_for_frame
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    path = generate_recording(tmp_path / "rec", 12, GenerateOptions(frames=1, seed=12,
+                                                                    depth=True, progress=False))
+    rec = Recording(path)
+    depth = depth_for_frame(rec, 0)
+    dish = [d for d in OracleDetector(path)(0) if d.class_name == "antenna_dish"]
+    assert len(dish) == 1
+    det = dish[0]
+    lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
+    assert lifted.valid.sum() == 1
+    assert S.iou(refine_mask(det, depth, lifted).mask, det.mask) > 0.95

@@ -96,6 +96,10 @@ class MinCutConfig:
     seed_linked_only: bool = True
     """Seed only core nodes 3-D connected to a confident keypoint (else every core
     node within the keypoints' depth span)."""
+    linked_core_min: float = 0.5
+    """...unless the connected nodes are less than this fraction of the core: then
+    the keypoints sit on a part that a gap separates from the body (an antenna's
+    feed, seen with its dish), and every core node seeds."""
     seed_min_weight: float = 0.5
     """Lifted keypoints at least this confident pick the seeded components (hidden
     keypoints, predicted with low p, may sit on the surface in front or behind)."""
@@ -245,7 +249,9 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None):
                                shape=(n, n))
             _, comp = connected_components(graph, directed=False)
             linked = np.isin(comp, comp[i_kp])
-            seed = core_n & linked if cfg.seed_linked_only else core_n.copy()
+            seed = core_n & linked
+            if not cfg.seed_linked_only or seed.sum() < cfg.linked_core_min * core_n.sum():
+                seed = core_n.copy()
             seed[i_kp] = True
     if not seed.any():
         seed = core_n if core_n.any() else mask[nv, nu]
