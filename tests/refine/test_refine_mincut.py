@@ -123,12 +123,13 @@ def test_stereo_holes_on_lit_faces_keep_their_label_and_the_dark_sky_is_cut(cls)
                           refine_mask(det, sensor, lifted).mask)
 
 
-def test_an_image_of_another_size_is_refused():
+@pytest.mark.parametrize("source", ["stereo", "sensor"])
+def test_an_image_of_another_size_is_refused(source):
     fr, _, _ = S.scene("oru_box", 0)
     det = S.detection(fr, np.random.default_rng(0), mask_mode="clean")
     import dataclasses
 
-    depth = dataclasses.replace(S.depth_frame(fr.depth_left), source="stereo")
+    depth = dataclasses.replace(S.depth_frame(fr.depth_left), source=source)
     with pytest.raises(ValueError, match="image shape"):
         refine_mask(det, depth, lift_keypoints(det, depth), image=fr.left_rgb[:-1])
 

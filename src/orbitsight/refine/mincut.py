@@ -153,9 +153,11 @@ def refine_mask(
 ) -> RefinedObject:
     """Min-cut refinement of ``det.mask`` (H, W) on ``depth`` (left camera).
 
-    Returns the refined (H, W) bool mask and the (N, 3) float64 camera-frame
-    points of its pixels with depth.  An empty mask or a region without depth
-    gives an empty RefinedObject (the fitting stage skips it with a reason).
+    ``image``: the left image (H, W, 3) or (H, W), for stereo depth's lit holes
+    (``MinCutConfig.sky_level``).  Returns the refined (H, W) bool mask and the
+    (N, 3) float64 camera-frame points of its pixels with depth.  An empty mask or
+    a region without depth gives an empty RefinedObject (the fitting stage skips it
+    with a reason).
     """
     mask = np.asarray(det.mask, bool)
     h, w = depth.depth.shape
@@ -170,10 +172,10 @@ def refine_mask(
     X0, X1 = max(xs.min() - m, 0), min(xs.max() + m + 1, w)
     lp = lifted.points_cam[lifted.valid] if lifted is not None else np.zeros((0, 3))
     lw = lifted.weight[lifted.valid] if lifted is not None else np.zeros(0)
+    if image is not None and image.shape[:2] != (h, w):
+        raise ValueError(f"image shape {image.shape[:2]} differs from depth shape {(h, w)}")
     lit = None
     if image is not None and cfg.sky_level > 0 and depth.source == "stereo":
-        if image.shape[:2] != (h, w):
-            raise ValueError(f"image shape {image.shape[:2]} differs from depth shape {(h, w)}")
         win_img = image[Y0:Y1, X0:X1]
         lit = (win_img.max(axis=2) if win_img.ndim == 3 else win_img) > cfg.sky_level
     win = _refine_window(mask[Y0:Y1, X0:X1], depth.depth[Y0:Y1, X0:X1],
