@@ -296,7 +296,7 @@ class _Helpers:
             self._task = None
 
     def check(self, epoch: int) -> None:
-        """Raise the error a helper met in recording ``epoch``; say once if none started."""
+        """Raise the error a helper met in recording ``epoch`` (older ones are stale)."""
         with self._lock:
             procs = list(self._procs)
         for _, conn in procs:
