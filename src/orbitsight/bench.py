@@ -138,12 +138,14 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
 
 
 def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float]:
-    """(n, mean IoU of the detector's masks, mean IoU after min-cut) against the truth."""
+    """(n, mean IoU of the detector's masks, mean IoU after min-cut) against the truth;
+    ``cfg``: the MinCutConfig (None: the default)."""
     import numpy as np
 
     from orbitsight.detect.oracle import OracleDetector
     from orbitsight.io.recording import Recording
     from orbitsight.refine import lift_keypoints, refine_mask
+    from orbitsight.refine.mincut import MinCutConfig
     from orbitsight.stereo import depth_for_frame
 
     rec = Recording(recording)
@@ -154,8 +156,7 @@ def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float
         gt = {d.extra["gt_instance_id"]: d.mask for d in truth(f)}
         for det in degraded(f):
             lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
-            ref = refine_mask(det, depth, lifted, image=rec.left(f),
-                              **({} if cfg is None else {"cfg": cfg}))
+            ref = refine_mask(det, depth, lifted, cfg or MinCutConfig(), image=rec.left(f))
             g = gt[det.extra["gt_instance_id"]]
             final = ref.mask if ref.mask.any() else det.mask
             before.append((det.mask & g).sum() / max((det.mask | g).sum(), 1))
