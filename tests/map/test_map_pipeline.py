@@ -53,8 +53,12 @@ def test_map_evaluation_finds_the_target_and_the_obstacle(mapped):
     (t,) = r["targets"]
     assert t["trans_m"] < 0.03 and t["rot_deg"] < 3
     assert r["obstacles_found_fraction"] == 1.0 and r["targets_as_obstacles"] == []
+    # both targets are in view in every frame, but stage 4 places only the handrail:
+    # the other one counts as missed, not as out of scope
+    assert r["workspace_targets"] == 2 and r["workspace_one_to_one"] == 1
     text = format_map_report(r)
-    assert "exactly one map object | 1/1 (100 %)" in text
+    assert "in the workspace mapped to exactly one map object | 1/2 (50 %)" in text
+    assert "placed in ≥ 2 single frames (association alone) | 1/1 (100 %)" in text
     assert "workspace obstacles found | 1/1" in text
 
 

@@ -7,9 +7,12 @@ and the run's ``scene.json``, ``frames.jsonl`` and ``detections.json``.
   (symmetry-aware, degrees) and parameter (%) errors of the map objects against
   the medians over every single-frame estimate of the same recording.  A moving
   target's truth is its pose at the map object's last frame.
-- Targets: a true target is *mappable* when at least ``min_observations`` frames
-  gave it an estimate; it should map to exactly one map object (same class,
-  centre within max(0.1 m, half the model's diagonal)).
+- Targets: a true target is in the workspace when it is visible (at least
+  ``min_area_px`` pixels) in ``min_observations`` processed frames at a camera
+  distance within the workspace range, and *mappable* when at least
+  ``min_observations`` frames gave it an estimate.  Each should map to exactly one
+  map object (same class, centre within max(0.1 m, half the model's diagonal)); the
+  report counts both, so targets that stage 4 never places are counted as missed.
 - Obstacles: a true obstacle is in the workspace when it is visible (at least
   ``min_area_px`` pixels) in ``min_observations`` processed frames at a camera
   distance within the workspace range; it is found when a map obstacle's oriented
@@ -48,9 +51,9 @@ class MapEvalConfig:
     min_observations: int = 2
     """Frames needed before a target or obstacle is expected in the map."""
     min_area_px: int = 100
-    """Visible pixels for an obstacle to count as seen in a frame."""
+    """Visible pixels for a target or obstacle to count as seen in a frame."""
     z_range_m: tuple[float, float] = (0.3, 3.5)
-    """Workspace: camera distance of an obstacle's centre."""
+    """Workspace: camera distance of a target's or obstacle's centre."""
     box_iou: float = 0.3
     """Oriented-box IoU that finds an obstacle ..."""
     surface_fraction: float = 0.7
@@ -147,6 +150,20 @@ def _match_targets(objects: list[dict], mappable: list[int], gt_frames, cls_of) 
     return {"counts": counts, "pairs": pairs, "C": C}
 
 
+def _frames_seen(gt_frames: dict[int, dict], key: str, oid: int, cfg: MapEvalConfig) -> int:
+    """Processed frames in which the true ``key`` ('targets' or 'obstacles') ``oid`` shows
+    at least ``min_area_px`` pixels with its centre in the workspace's distance range."""
+    seen = 0
+    for f in sorted(gt_frames):
+        g = _truth_at(gt_frames, f, key, oid)
+        if g is None or g["area"] < cfg.min_area_px:
+            continue
+        T_cw = np.linalg.inv(np.asarray(gt_frames[f]["T_world_cam"]))
+        z = (T_cw @ np.asarray(g["T_world_obj"]))[2, 3]
+        seen += cfg.z_range_m[0] <= z <= cfg.z_range_m[1]
+    return seen
+
+
 def _obstacle_scores(scene: dict, rec: Path, gt_frames: dict[int, dict], gt_scene: dict,
                      cfg: MapEvalConfig) -> dict:
     import trimesh
@@ -158,14 +175,7 @@ def _obstacle_scores(scene: dict, rec: Path, gt_frames: dict[int, dict], gt_scen
     tree = cKDTree(all_pts) if len(all_pts) else None
     rows = []
     for o in gt_scene.get("obstacles", []):
-        seen = 0
-        for f in processed:
-            g = _truth_at(gt_frames, f, "obstacles", o["id"])
-            if g is None or g["area"] < cfg.min_area_px:
-                continue
-            T_cw = np.linalg.inv(np.asarray(gt_frames[f]["T_world_cam"]))
-            z = (T_cw @ np.asarray(g["T_world_obj"]))[2, 3]
-            seen += cfg.z_range_m[0] <= z <= cfg.z_range_m[1]
+        seen = _frames_seen(gt_frames, "obstacles", o["id"], cfg)
         if seen < cfg.min_observations:
             continue
         mesh = trimesh.load(rec / "gt" / o["mesh"], force="mesh", process=False)
@@ -224,8 +234,12 @@ def evaluate_map(recording: str | Path, results: str | Path,
     cls_of = {t["id"]: t["class"] for t in gt_scene["targets"]}
     mappable = sorted(t for t, rs in per_target.items()
                       if len({r["frame"] for r in rs}) >= cfg.min_observations)
+    workspace = sorted({t["id"] for t in gt_scene["targets"]
+                        if _frames_seen(gt_frames, "targets", t["id"], cfg)
+                        >= cfg.min_observations} | set(mappable))
     objects = scene["objects"]
     m = _match_targets(objects, mappable, gt_frames, cls_of)
+    n_one_ws = int((_match_targets(objects, workspace, gt_frames, cls_of)["counts"] == 1).sum())
     fused = []
     for i, j in m["pairs"]:
         o, tid = objects[j], mappable[i]
@@ -246,6 +260,9 @@ def evaluate_map(recording: str | Path, results: str | Path,
         "single_n": len(single),
         "fused": {k: _median(fused, k) for k in ("trans_m", "rot_deg", "param_pct")},
         "targets": fused,
+        "workspace_targets": len(workspace),
+        "workspace_one_to_one": n_one_ws,
+        "workspace_one_to_one_fraction": n_one_ws / len(workspace) if workspace else float("nan"),
         "mappable_targets": len(mappable),
         "one_to_one": n_one,
         "one_to_one_fraction": n_one / len(mappable) if mappable else float("nan"),
@@ -292,11 +309,14 @@ def format_map_report(r: dict) -> str:
                      f"{'yes' if t['moving'] else 'no'} | {_f(t['single_trans_m'], 1, 1e3)} → "
                      f"{_f(t['trans_m'], 1, 1e3)} | {_f(t['single_param_pct'])} → "
                      f"{_f(t['param_pct'])} |")
-    frac = r["one_to_one_fraction"]
+    frac, wfrac = r["one_to_one_fraction"], r["workspace_one_to_one_fraction"]
     ofrac = r["obstacles_found_fraction"]
     lines += ["", "| check | measured | target |", "| --- | ---: | ---: |",
-              f"| true targets mapped to exactly one map object | {r['one_to_one']}/"
-              f"{r['mappable_targets']} ({_f(frac, 0, 100)} %) | ≥ 95 % |",
+              f"| true targets in the workspace mapped to exactly one map object | "
+              f"{r['workspace_one_to_one']}/{r['workspace_targets']} ({_f(wfrac, 0, 100)} %) "
+              "| ≥ 95 % |",
+              f"| of those placed in ≥ 2 single frames (association alone) | {r['one_to_one']}/"
+              f"{r['mappable_targets']} ({_f(frac, 0, 100)} %) | |",
               f"| duplicates / missed targets / map objects without a target | "
               f"{r['duplicates']} / {r['missed_targets']} / {r['false_objects']} | |",
               f"| workspace obstacles found | {sum(o['found'] for o in r['obstacles'])}/"
