@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench eval eval-net train clean
+.PHONY: setup demo test lint bench eval eval-map eval-net train clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
@@ -38,6 +38,11 @@ eval: $(STAMP)
 	$(PY) -m orbitsight generate --out $(OUT)/eval/rec-rgbd --frames $(EVAL_FRAMES) --seed $(EVAL_SEED) --depth --workers 2 --overwrite --quiet
 	$(PY) -m orbitsight run $(OUT)/eval/rec-rgbd --out $(OUT)/eval/res-rgbd --detector oracle --degrade --quiet
 	$(PY) -m orbitsight eval $(OUT)/eval/rec-rgbd $(OUT)/eval/res-rgbd --md docs/benchmarks.md --label oracle-rgbd
+
+# Issue 5: the fused map on ten runs (five recordings, stereo and RGB-D), map tables
+# into docs/benchmarks.md; about 15 minutes of the 2-core machine.
+eval-map: $(STAMP)
+	PY=$(PY) OUT=$(OUT) bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export

@@ -56,9 +56,12 @@ def test_map_evaluation_finds_the_target_and_the_obstacle(mapped):
     # both targets are in view in every frame, but stage 4 places only the handrail:
     # the other one counts as missed, not as out of scope
     assert r["workspace_targets"] == 2 and r["workspace_one_to_one"] == 1
+    red = r["per_target_reduction"]["trans_m"]
+    assert red == pytest.approx(1 - t["trans_m"] / t["single_trans_m"])
     text = format_map_report(r)
     assert "in the workspace mapped to exactly one map object | 1/2 (50 %)" in text
     assert "placed in ≥ 2 single frames (association alone) | 1/1 (100 %)" in text
+    assert f"translation {100 * red:.0f} %" in text
     assert "workspace obstacles found | 1/1" in text
 
 

@@ -252,6 +252,10 @@ def evaluate_map(recording: str | Path, results: str | Path,
                       "single_param_pct": _median(per_target[tid], "param_pct"),
                       "single_rot_deg": _median(per_target[tid], "rot_deg")})
     matched_objects = {j for _, j in m["pairs"]}
+    # Each map object against its own target's single-frame median: the recording-wide
+    # medians weight a target by how often stage 4 placed it, the fused ones once each.
+    per_target = {k: _median([{"v": 1.0 - t[k] / t[f"single_{k}"]} for t in fused
+                              if t[f"single_{k}"] > 0], "v") for k in ("trans_m", "param_pct")}
     obst = _obstacle_scores(scene, rec, gt_frames, gt_scene, cfg)
     n_one = int((m["counts"] == 1).sum())
     return {
@@ -260,6 +264,7 @@ def evaluate_map(recording: str | Path, results: str | Path,
         "single_n": len(single),
         "fused": {k: _median(fused, k) for k in ("trans_m", "rot_deg", "param_pct")},
         "targets": fused,
+        "per_target_reduction": per_target,
         "workspace_targets": len(workspace),
         "workspace_one_to_one": n_one_ws,
         "workspace_one_to_one_fraction": n_one_ws / len(workspace) if workspace else float("nan"),
@@ -282,6 +287,10 @@ def _f(v: float, digits: int = 2, scale: float = 1.0) -> str:
     return "–" if not np.isfinite(v) else f"{v * scale:.{digits}f}"
 
 
+def _pct(v: float) -> str:
+    return "–" if not np.isfinite(v) else f"{100 * v:.0f} %"
+
+
 def format_map_report(r: dict) -> str:
     """The markdown tables of the map evaluation."""
     s, fu = r["single"], r["fused"]
@@ -300,6 +309,9 @@ def format_map_report(r: dict) -> str:
              f"{gain(s['param_pct'], fu['param_pct'])} | ≥ 30 % |",
              f"| rotation (°) | {_f(s['rot_deg'])} | {_f(fu['rot_deg'])} | "
              f"{gain(s['rot_deg'], fu['rot_deg'])} | |", "",
+             "Reduction per map object, against its own target's single-frame median (median "
+             f"over the matched objects): translation {_pct(r['per_target_reduction']['trans_m'])}"
+             f", parameters {_pct(r['per_target_reduction']['param_pct'])}.", "",
              f"(single-frame: {r['single_n']} estimates; fused: {len(r['targets'])} map objects "
              "matched to true targets)", "",
              "| target | class | obs. | moving | trans single → fused (mm) | "
