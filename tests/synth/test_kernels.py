@@ -21,15 +21,28 @@ def _unit(n):
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def test_gather_hits_turns_faces_towards_the_camera():
+def test_sort_hits_groups_by_object_and_turns_faces_towards_the_camera():
     p = 50
     t_hit = RNG.uniform(0.5, 3, p).astype(np.float32)
-    d_w, gn = _unit(p), _unit(p)
+    t_hit[[4, 9, 30]] = np.inf
+    gid_all = RNG.integers(0, 3, p).astype(np.uint32)
+    d_cam, d_w, gn = _unit(p), _unit(p), _unit(p)
     prim_all = RNG.integers(0, 1000, p).astype(np.uint32)
+    ids = np.array([5, 201, 102], np.uint16)
     o = np.array([0.1, -0.2, 0.3], np.float32)
-    hi = np.array([3, 7, 0, 49, 12], np.int64)
-    th, dh, prim, g, gdd, p_w = kernels.gather_hits(hi, t_hit, d_w, prim_all, gn, o)
+    hi, gid, bounds, miss, depth, inst, th, dh, prim, g, gdd, p_w = kernels.sort_hits(
+        t_hit, gid_all, d_cam, ids, d_w, prim_all, gn, o)
+    hit = np.isfinite(t_hit)
+    np.testing.assert_array_equal(miss, ~hit)
+    # object by object, pixel order within each
+    np.testing.assert_array_equal(hi, np.flatnonzero(hit)[np.argsort(gid_all[hit],
+                                                                       kind="stable")])
+    np.testing.assert_array_equal(gid, gid_all[hi])
+    np.testing.assert_array_equal(bounds, np.r_[0, np.cumsum(np.bincount(gid, minlength=3))])
+    np.testing.assert_array_equal(inst, np.where(hit, ids[gid_all], 0))
+    np.testing.assert_allclose(depth, np.where(hit, t_hit * d_cam[:, 2], 0))
     np.testing.assert_array_equal(th, t_hit[hi])
+    np.testing.assert_array_equal(dh, d_w[hi])
     np.testing.assert_array_equal(prim, prim_all[hi])
     cos = np.einsum("ij,ij->i", gn[hi], d_w[hi])
     np.testing.assert_allclose(gdd, cos, atol=1e-6)

@@ -54,7 +54,9 @@ def test_lattice_shadows_match_one_ray_per_pixel(which, monkeypatch):
     scene = _rod_scene() if which == "rod" else sample_scene(1234, SceneConfig(), 1, RIG)
     exact, n_exact = _render(scene, False, monkeypatch)
     fast, n_fast = _render(scene, True, monkeypatch)
-    assert n_fast < 0.3 * n_exact  # a quarter on the left's lattice, plus edges; few on the right
+    # two lattice levels (a sixteenth, then a quarter), plus edges; on the right only
+    # what the left view does not answer
+    assert n_fast < 0.12 * n_exact
     for a, b in ((exact.left_rgb, fast.left_rgb), (exact.right_rgb, fast.right_rgb)):
         differ = np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 8
         assert differ.mean() < 1e-3  # thin features between lattice pixels, nothing else

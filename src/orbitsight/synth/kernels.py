@@ -22,41 +22,6 @@ _JIT = {"cache": True, "nogil": True, "boundscheck": False}
 
 
 @numba.njit(**_JIT)
-def gather_hits(hi, t_hit, d_w, prim_all, gn_all, o):
-    """The hit pixels' ray data, in the order of ``hi``.
-
-    hi: (N,) int64 flat pixel indices of the hits; t_hit (P,), d_w (P, 3), prim_all (P,)
-    and gn_all (P, 3): the view's per-pixel ranges, unit ray directions, primitive ids and
-    face normals; o: (3,) camera centre.  Returns th (N,), dh (N, 3), prim (N,) int64,
-    g (N, 3) face normals turned towards the camera, g_dot_d (N,) (their cosine with the
-    ray, before turning) and p_w (N, 3) hit points, world frame.
-    """
-    n = hi.shape[0]
-    th = np.empty(n, np.float32)
-    dh = np.empty((n, 3), np.float32)
-    g = np.empty((n, 3), np.float32)
-    p_w = np.empty((n, 3), np.float32)
-    g_dot_d = np.empty(n, np.float32)
-    prim = np.empty(n, np.int64)
-    for i in range(n):
-        j = hi[i]
-        t = t_hit[j]
-        th[i] = t
-        prim[i] = prim_all[j]
-        c = np.float32(0.0)
-        for k in range(3):
-            dk = d_w[j, k]
-            dh[i, k] = dk
-            c += gn_all[j, k] * dk
-            p_w[i, k] = dk * t + o[k]
-        g_dot_d[i] = c
-        s = np.float32(-1.0) if c > 0 else np.float32(1.0)
-        for k in range(3):
-            g[i, k] = gn_all[j, k] * s
-    return th, dh, prim, g, g_dot_d, p_w
-
-
-@numba.njit(**_JIT)
 def smooth_normals(faces, vn, prim, uvs_all, hi, g_obj):
     """Interpolated vertex normals (N, 3) of hits on triangles ``prim`` (N,), unit length,
     on the same side as the hit face normals ``g_obj`` (N, 3).
@@ -243,7 +208,6 @@ def warm_up() -> None:
     hi = np.zeros(1, i8)
     v3 = np.zeros((1, 3), f4)
     one = np.zeros(1, f4)
-    gather_hits(hi, one, v3, np.zeros(1, np.uint32), v3, np.zeros(3, f4))
     smooth_normals(np.zeros((1, 3), np.uint32), np.ones((1, 3), f4), hi, np.zeros((1, 2), f4),
                    hi, v3)
     analytic_normals(np.zeros((1, 9), f4), np.zeros(1, np.int32), hi, v3, v3, True)
@@ -254,7 +218,8 @@ def warm_up() -> None:
     shadow_rays(hi, v3, v3, one, np.zeros(3, f4), f4(0), f4(0))
     sensor_srgb(np.zeros((1, 1, 3), f4), np.zeros((1, 1, 3), f4), f4(0), f4(1),
                 np.zeros(4, np.uint8))
-    sort_hits(one, np.zeros(1, np.uint32), v3, np.ones(1, np.uint16))
+    sort_hits(one, np.zeros(1, np.uint32), v3, np.ones(1, np.uint16), v3,
+              np.zeros(1, np.uint32), v3, np.zeros(3, f4))
     crinkle(v3, v3, one, hi, v3, one, one, v3, f4(0), np.zeros(3, f4), np.zeros(3, f4))
     facing = np.ones(1, np.bool_)
     key, rng, on = lattice_setup(hi, hi, facing, np.zeros(1, np.int32), one, 3, 3)
@@ -526,15 +491,21 @@ def sun_from_other_view(p_w, facing, gid, key, ans, rng, w, h, R_cw, o, fx, fy, 
 
 
 @numba.njit(**_JIT)
-def sort_hits(t_hit, gid_all, d_cam, ids):
-    """A view's ray hits grouped by object, and its depth and instance images.
+def sort_hits(t_hit, gid_all, d_cam, ids, d_w, prim_all, gn_all, o):
+    """A view's ray hits grouped by object, their ray data, and the view's depth and
+    instance images, in two passes over the pixels.
 
     t_hit: (P,) ranges (inf: no hit); gid_all: (P,) uint32 object index of each hit;
     d_cam: (P, 3) the unit pixel rays, camera frame; ids: (n,) uint16 instance id of
-    each object.  Returns hi (N,) hit pixels, object by object and in pixel order
-    within each (a stable counting sort), gid (N,) their objects, bounds (n + 1,) each
-    object's slice of hi,
-    miss (P,) bool, depth (P,) float32 z (0 where no hit) and inst (P,) uint16 ids.
+    each object; d_w (P, 3), prim_all (P,) and gn_all (P, 3): the unit ray directions
+    (world frame), primitive ids and face normals; o: (3,) camera centre.
+
+    Returns hi (N,) hit pixels, object by object and in pixel order within each (a
+    stable counting sort), gid (N,) their objects, bounds (n + 1,) each object's slice
+    of hi, miss (P,) bool, depth (P,) float32 z (0 where no hit), inst (P,) uint16 ids,
+    and in the order of hi: th (N,) ranges, dh (N, 3) ray directions, prim (N,) int64,
+    g (N, 3) face normals turned towards the camera, g_dot_d (N,) (their cosine with
+    the ray, before turning) and p_w (N, 3) hit points, world frame.
     """
     p = t_hit.shape[0]
     n_obj = ids.shape[0]
@@ -555,14 +526,35 @@ def sort_hits(t_hit, gid_all, d_cam, ids):
     n = bounds[n_obj]
     hi = np.empty(n, np.int64)
     gid = np.empty(n, np.int64)
+    th = np.empty(n, np.float32)
+    dh = np.empty((n, 3), np.float32)
+    g = np.empty((n, 3), np.float32)
+    p_w = np.empty((n, 3), np.float32)
+    g_dot_d = np.empty(n, np.float32)
+    prim = np.empty(n, np.int64)
     pos = bounds[:n_obj].copy()
     for q in range(p):
-        if not miss[q]:
-            k = gid_all[q]
-            hi[pos[k]] = q
-            gid[pos[k]] = k
-            pos[k] += 1
-    return hi, gid, bounds, miss, depth, inst
+        if miss[q]:
+            continue
+        k = gid_all[q]
+        i = pos[k]
+        pos[k] += 1
+        hi[i] = q
+        gid[i] = k
+        t = t_hit[q]
+        th[i] = t
+        prim[i] = prim_all[q]
+        c = np.float32(0.0)
+        for a in range(3):
+            da = d_w[q, a]
+            dh[i, a] = da
+            c += gn_all[q, a] * da
+            p_w[i, a] = da * t + o[a]
+        g_dot_d[i] = c
+        sgn = np.float32(-1.0) if c > 0 else np.float32(1.0)
+        for a in range(3):
+            g[i, a] = gn_all[q, a] * sgn
+    return hi, gid, bounds, miss, depth, inst, th, dh, prim, g, g_dot_d, p_w
 
 
 @numba.njit(**_JIT)

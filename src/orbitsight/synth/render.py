@@ -191,9 +191,9 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
     # Hit pixels sorted by object, so each object's pixels are one contiguous slice;
     # the depth and instance images in the same pass.
     ids = np.array([ob.id for ob in objects], np.uint16)
-    hi, gid, bounds, miss, depth, inst = kernels.sort_hits(t_hit, gid_all, d_cam, ids)
-    th, dh, prim, g, g_dot_d, p_w = kernels.gather_hits(
-        hi, t_hit, d_w, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(), o)
+    hi, gid, bounds, miss, depth, inst, th, dh, prim, g, g_dot_d, p_w = kernels.sort_hits(
+        t_hit, gid_all, d_cam, ids, d_w, ans["primitive_ids"].numpy(),
+        ans["primitive_normals"].numpy(), o)
 
     m = len(hi)
     uvs_all = ans["primitive_uvs"].numpy()
@@ -238,7 +238,7 @@ def _render_view(rc, scene, objects, poses, T_world_view, K, dist, size, light, 
     ndv, nds, facing, vds, nde = kernels.view_terms(
         n_w, dh, g, sun, light.earth_dir_world.astype(np.float32))
     if sun_from is not None:
-        lit = sun_visible_from(rc, sun_from, facing, gid, th, p_w, g, sun, NTHREADS)
+        lit = sun_visible_from(rc, sun_from, hi, facing, gid, th, p_w, g, sun, size, NTHREADS)
     else:
         lit = sun_visible(rc, hi, facing, gid, th, p_w, g, sun, size, NTHREADS)
     # A map for the other view: only from a first view, and only for a pinhole camera.

@@ -5,8 +5,10 @@ surface point.  Casting one shadow ray per such pixel was the renderer's largest
 cost, and most of those rays only confirm what their neighbours already said.
 So (per view):
 
-1. shadow rays are cast from the pixels of a lattice, every other pixel in both
-   directions (a quarter of them);
+1. the pixels of a lattice, every other pixel in both directions (a quarter of
+   them), get their answers first: themselves by the same three steps one level
+   coarser (a lattice of every fourth pixel, cast; the rest of the first lattice
+   filled from it or cast), as ``LEVELS`` = 2 says;
 2. every other sun-facing pixel looks at the 2 or 4 lattice pixels around it
    (its cell's corners).  When they all lie on its own object, at a range that
    continues its own (their bilinear interpolation within ``CONTINUITY_REL``),
@@ -17,10 +19,10 @@ So (per view):
 A straight shadow edge through a cell always separates its corners, so the
 pixels next to it are always cast: edges stay exactly as sharp as per-pixel
 rays make them.  What sampling can miss is a shadow (or a lit gap) narrower
-than the lattice that falls wholly between lattice pixels: features under about
-two pixels across.  ``LATTICE = False`` casts every pixel (the reference the
-tests compare against).  The result depends only on the inputs, so the same frame
-renders to the same bytes.
+than the coarsest lattice that falls wholly between its pixels: features under
+about four pixels across.  ``LATTICE = False`` casts every pixel (the reference
+the tests compare against).  The result depends only on the inputs, so the same
+frame renders to the same bytes.
 """
 
 from __future__ import annotations
@@ -37,6 +39,15 @@ SHADOW_EPS_M = 1e-3
 LATTICE = True
 """Cast shadow rays on the lattice of every other pixel and refine; False casts one
 ray per sun-facing pixel (the reference)."""
+LEVELS = 2
+"""Lattice levels: 1 casts the rays of every other pixel's lattice; 2 answers that
+lattice from one of every fourth row and column first, the same way.  Measured on
+seven sampled scenes (``docs/ground_truth.md``): the shadow rays of a stereo frame
+fall from 15-19 % of one per sun-facing pixel to 5-8 %, and the pixels that differ
+from one ray per pixel by more than 8 grey levels from 0.003-0.11 % to 0.003-0.19 %;
+a third level saves another 2-3 % of the rays for up to 0.23 %."""
+MIN_COARSE = 64
+"""A lattice with fewer hits than this is cast rather than sampled again."""
 CONTINUITY_REL = 0.005
 """A pixel trusts its cell's corners only if its range is within this fraction of
 their mean (a step or another part of the object in between casts its own ray)."""
@@ -77,11 +88,22 @@ def sun_visible(rc, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray, t: np.
         out[fi] = cast(fi)
         return out
     w, h = size
-    hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
     py, px = np.divmod(np.asarray(pix, np.int64), w)
-    key, rng, on = kernels.lattice_setup(py, px, facing, gid.astype(np.int32, copy=False), t,
-                                         hp, wp)
-    return _cast_unknown(kernels.lattice_fill(py, px, facing, key, rng, on, cast(on), hp, wp,
+    return _lattice(py, px, facing, gid.astype(np.int32, copy=False), t, h, w, cast, LEVELS)
+
+
+def _lattice(py, px, facing, gid, t, h, w, cast, levels):
+    """Answers of the hits at rows py, columns px of an h x w grid: the lattice of every
+    other row and column first (itself answered by a coarser lattice while ``levels``
+    allow), then the cells' fill, then rays for what stays unknown."""
+    hp, wp = 2 * (-(-h // 2)) + 1, 2 * (-(-w // 2)) + 1
+    key, rng, on = kernels.lattice_setup(py, px, facing, gid, t, hp, wp)
+    if levels > 1 and len(on) >= MIN_COARSE:
+        vis = _lattice(py[on] // 2, px[on] // 2, np.ones(len(on), bool), gid[on], t[on],
+                       -(-h // 2), -(-w // 2), lambda idx: cast(on[idx]), levels - 1)
+    else:
+        vis = cast(on)
+    return _cast_unknown(kernels.lattice_fill(py, px, facing, key, rng, on, vis, hp, wp,
                                               np.float32(CONTINUITY_REL)), cast)
 
 
@@ -120,17 +142,20 @@ def sun_map(pix, facing, gid, t, lit, size, T_world_cam, K) -> SunMap:
     return SunMap(key, ans, rng, size, np.asarray(T_world_cam, np.float64), np.asarray(K))
 
 
-def sun_visible_from(rc, other: SunMap, facing: np.ndarray, gid: np.ndarray, t: np.ndarray,
-                     p_w: np.ndarray, g: np.ndarray, sun: np.ndarray,
-                     nthreads: int) -> np.ndarray:
+def sun_visible_from(rc, other: SunMap, pix: np.ndarray, facing: np.ndarray, gid: np.ndarray,
+                     t: np.ndarray, p_w: np.ndarray, g: np.ndarray, sun: np.ndarray,
+                     size: tuple[int, int], nthreads: int) -> np.ndarray:
     """``sun_visible`` for the second view of a stereo pair, from the first view's answers.
 
     Sun visibility belongs to the surface point, not to the view.  Each facing hit is
     projected into the other view and takes the answer of the four pixels around it
-    when they see its own object at its distance (``CONTINUITY_REL``) and agree; the
-    rest (occlusion edges, shadow edges, the image border) cast their own rays.  So a
-    shadow edge is as sharp as in the first view; what can differ is a feature under a
-    pixel wide there.
+    when they see its own object at its distance (``CONTINUITY_REL``) and agree.  The
+    rest go through this view's own lattice (``sun_visible`` on them alone): the band
+    of the image that the other view does not see is a wide region (about the
+    disparity of its nearest surfaces, up to a third of the image), which the lattice
+    samples like a first view; occlusion and shadow edges, scattered pixels, find no
+    lattice corners around them and cast their own rays.  So a shadow edge is as sharp
+    as in the first view; what can differ is a feature under a pixel wide there.
     """
     R_cw = np.ascontiguousarray(other.T_world_cam[:3, :3].T, np.float32)
     o = other.T_world_cam[:3, 3].astype(np.float32)
@@ -140,4 +165,9 @@ def sun_visible_from(rc, other: SunMap, facing: np.ndarray, gid: np.ndarray, t: 
         p_w, facing, gid.astype(np.int32, copy=False), other.key, other.answer, other.range,
         w, h, R_cw, o, np.float32(K[0, 0]), np.float32(K[1, 1]), np.float32(K[0, 2]),
         np.float32(K[1, 2]), np.float32(CONTINUITY_REL))
-    return _cast_unknown(answer, lambda idx: _unoccluded_at(rc, idx, p_w, g, t, sun, nthreads))
+    out = answer == 1
+    todo = np.flatnonzero(answer < 0)
+    if len(todo):
+        out[todo] = sun_visible(rc, np.asarray(pix)[todo], np.ones(len(todo), bool), gid[todo],
+                                t[todo], p_w[todo], g[todo], sun, size, nthreads)
+    return out
