@@ -28,6 +28,7 @@ from orbitsight.fit.size import (
     size_from_cloud,
     size_from_keypoints,
 )
+from orbitsight.fit.support import SupportConfig, onto_support
 from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
 
 
@@ -73,6 +74,9 @@ class FitConfig:
     """Residual evaluations per scale of each brief refinement."""
     cloud_coarse_scales_m: tuple[float, ...] = (0.03,)
     """Wider soft-L1 scales of the brief refinements (rough PCA starts), metres."""
+    support: SupportConfig | None = field(default_factory=SupportConfig)
+    """A mounted class's height above the surface seen around it (``fit.support``),
+    when ``fit_object`` is given the points there; None: off."""
 
 
 @dataclass(frozen=True)
@@ -92,11 +96,15 @@ def fit_object(
     T_world_cam: np.ndarray,
     cfg: FitConfig = FitConfig(),
     index: int = 0,
+    *,
+    support: np.ndarray | None = None,
 ) -> ObjectEstimate | Skip:
     """Place the template of ``det.class_name``: ObjectEstimate, or Skip with a reason.
 
     lifted (k, 3) and refined (N, 3) are in the left camera frame; T_world_cam is
     the (4, 4) left camera pose; ``index`` goes to ObjectEstimate.detection.
+    ``support``: (M, 3) camera-frame points around the detection's mask
+    (``fit.support.ring_points``), where a mounted class looks for its surface.
     """
     try:
         tpl = get_template(det.class_name)
@@ -157,7 +165,21 @@ def fit_object(
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
-    return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line))
+    best, extra = _on_support(tpl, best, support, cfg)
+    return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
+                     **extra)
+
+
+def _on_support(tpl, best, support, cfg: FitConfig):
+    """``best`` with a mounted class's origin on the surface around it (``fit.support``),
+    and the extras that say so; unchanged when there is no such surface."""
+    if cfg.support is None or support is None:
+        return best, {}
+    moved = onto_support(tpl.name, best.T_cam_obj, best.params, support, cfg.support)
+    if moved is None:
+        return best, {}
+    T, params, extra = moved
+    return replace(best, T_cam_obj=T, params=params), extra
 
 
 def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: FitConfig,

@@ -1,0 +1,97 @@
+"""A mounted handrail's standoff height from the surface seen around it (fit.support)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orbitsight.camera import transform_points
+from orbitsight.fit.support import SupportConfig, onto_support, ring_points
+
+RNG = np.random.default_rng(3)
+
+
+def _pose(tilt_deg: float = 0.0) -> np.ndarray:
+    """A handrail 1.2 m in front of the camera, its base tilted towards it."""
+    a = np.radians(120.0 + tilt_deg)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, (0.05, -0.02, 1.2)
+    return T
+
+
+def _surface(T_cam_obj: np.ndarray, z: float = 0.0, noise: float = 0.0, tilt_deg: float = 0.0,
+             n: int = 3000) -> np.ndarray:
+    """Camera-frame points of the plane z (object frame) around a 0.5 m rail, tilted
+    about x by ``tilt_deg``, with the standoffs' feet cut out."""
+    x, y = RNG.uniform(-0.5, 0.5, n), RNG.uniform(-0.3, 0.3, n)
+    keep = ~((np.abs(np.abs(x) - 0.25) < 0.03) & (np.abs(y) < 0.03))
+    x, y = x[keep], y[keep]
+    zz = z + y * np.tan(np.radians(tilt_deg)) + RNG.normal(0.0, noise, len(x))
+    return transform_points(T_cam_obj, np.c_[x, y, zz])
+
+
+def _shifted(T_true: np.ndarray, dz: float) -> np.ndarray:
+    T = T_true.copy()
+    T[:3, 3] += T_true[:3, 2] * dz
+    return T
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.004])
+def test_the_standoff_height_comes_from_the_surface_under_the_rail(noise):
+    T_true = _pose()
+    s_true = 0.055
+    # the fit saw the bar only: S at mid-range, so its origin is 2 cm under the surface
+    T_fit = _shifted(T_true, s_true - 0.075)
+    out = onto_support("handrail", T_fit, {"A": 0.5, "S": 0.075}, _surface(T_true, noise=noise))
+    assert out is not None
+    T, params, extra = out
+    assert params["S"] == pytest.approx(s_true, abs=0.002)
+    assert params["A"] == 0.5
+    np.testing.assert_allclose(T[:3, 3], T_true[:3, 3], atol=0.002)
+    np.testing.assert_array_equal(T[:3, :3], T_fit[:3, :3])
+    # the bar stays where it was seen
+    bar_fit = transform_points(T_fit, np.array([[0.0, 0.0, 0.075 + 0.025]]))
+    bar_new = transform_points(T, np.array([[0.0, 0.0, params["S"] + 0.025]]))
+    np.testing.assert_allclose(bar_new, bar_fit, atol=1e-9)
+    assert extra["support_points"] >= SupportConfig().min_points
+    assert extra["support_shift_m"] == pytest.approx(0.075 - s_true, abs=0.002)
+
+
+def test_the_height_stays_inside_the_catalog_range():
+    T_true = _pose()
+    # a surface 13 cm under the bar would mean S = 0.105: clipped to 0.10
+    out = onto_support("handrail", _shifted(T_true, 0.0), {"A": 0.5, "S": 0.075},
+                       _surface(T_true, z=-0.03))
+    assert out is not None and out[1]["S"] == pytest.approx(0.10)
+
+
+@pytest.mark.parametrize("case", ["open space", "far behind", "tilted", "rough", "not mounted"])
+def test_no_surface_under_the_rail_keeps_the_fit(case):
+    T = _pose()
+    support = {"open space": np.zeros((0, 3)),
+               "far behind": _surface(T, z=-0.25),
+               "tilted": _surface(T, tilt_deg=20.0),
+               "rough": _surface(T, noise=0.03),
+               "not mounted": _surface(T)}[case]
+    cls = "oru_box" if case == "not mounted" else "handrail"
+    params = {"A": 0.5, "S": 0.075} if cls == "handrail" else {"L": 0.4, "W": 0.3, "H": 0.2}
+    assert onto_support(cls, T, params, support) is None
+
+
+def test_ring_points_lie_around_the_mask_and_skip_missing_depth():
+    h, w = 60, 80
+    mask = np.zeros((h, w), bool)
+    mask[20:40, 30:50] = True
+    cloud = np.full((h, w, 3), np.nan, np.float32)
+    vv, uu = np.mgrid[0:h, 0:w]
+    cloud[..., 0], cloud[..., 1], cloud[..., 2] = uu, vv, 1.0
+    cloud[:5] = np.nan  # no depth in the top rows
+    pts = ring_points(mask, cloud, SupportConfig(inner_px=2, outer_px=6))
+    u, v = pts[:, 0].astype(int), pts[:, 1].astype(int)
+    assert len(pts) > 0 and not mask[v, u].any() and np.all(v >= 5)
+    # distance to the mask (OpenCV's 3x3 approximation of the Euclidean one)
+    du, dv = np.maximum(np.maximum(30 - u, u - 49), 0), np.maximum(np.maximum(20 - v, v - 39), 0)
+    gap = np.hypot(du, dv)
+    assert gap.min() > 2 and gap.max() <= 6.5
+    assert ring_points(np.zeros((h, w), bool), cloud).shape == (0, 3)
