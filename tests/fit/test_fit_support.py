@@ -23,12 +23,27 @@ def _pose(tilt_deg: float = 0.0) -> np.ndarray:
 def _surface(T_cam_obj: np.ndarray, z: float = 0.0, noise: float = 0.0, tilt_deg: float = 0.0,
              n: int = 3000) -> np.ndarray:
     """Camera-frame points of the plane z (object frame) around a 0.5 m rail, tilted
-    about x by ``tilt_deg``, with the standoffs' feet cut out."""
+    about y (across the rail) by ``tilt_deg``, with the standoffs' feet cut out."""
     x, y = RNG.uniform(-0.5, 0.5, n), RNG.uniform(-0.3, 0.3, n)
     keep = ~((np.abs(np.abs(x) - 0.25) < 0.03) & (np.abs(y) < 0.03))
     x, y = x[keep], y[keep]
-    zz = z + y * np.tan(np.radians(tilt_deg)) + RNG.normal(0.0, noise, len(x))
+    zz = z + x * np.tan(np.radians(tilt_deg)) + RNG.normal(0.0, noise, len(x))
     return transform_points(T_cam_obj, np.c_[x, y, zz])
+
+
+def _rolled(T: np.ndarray, deg: float, bar_z: float) -> np.ndarray:
+    """``T`` turned by ``deg`` about the bar's axis (x, at height ``bar_z``)."""
+    a = np.radians(deg)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    out = T.copy()
+    out[:3, :3] = T[:3, :3] @ Rx
+    bar = T[:3, :3] @ np.array([0.0, 0.0, bar_z]) + T[:3, 3]
+    out[:3, 3] = bar - out[:3, :3] @ np.array([0.0, 0.0, bar_z])
+    return out
+
+
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
 
 
 def _shifted(T_true: np.ndarray, dz: float) -> np.ndarray:
@@ -49,13 +64,35 @@ def test_the_standoff_height_comes_from_the_surface_under_the_rail(noise):
     assert params["S"] == pytest.approx(s_true, abs=0.002)
     assert params["A"] == 0.5
     np.testing.assert_allclose(T[:3, 3], T_true[:3, 3], atol=0.002)
-    np.testing.assert_array_equal(T[:3, :3], T_fit[:3, :3])
+    assert _angle_deg(T[:3, :3], T_true[:3, :3]) < 0.5
     # the bar stays where it was seen
-    bar_fit = transform_points(T_fit, np.array([[0.0, 0.0, 0.075 + 0.025]]))
-    bar_new = transform_points(T, np.array([[0.0, 0.0, params["S"] + 0.025]]))
+    bar_fit = transform_points(T_fit, np.array([[0.0, 0.0, 0.075 + 0.0125]]))
+    bar_new = transform_points(T, np.array([[0.0, 0.0, params["S"] + 0.0125]]))
     np.testing.assert_allclose(bar_new, bar_fit, atol=1e-9)
     assert extra["support_points"] >= SupportConfig().min_points
     assert extra["support_shift_m"] == pytest.approx(0.075 - s_true, abs=0.002)
+
+
+@pytest.mark.parametrize("roll", [14.0, -30.0, 178.0])
+def test_the_turn_about_the_bar_comes_from_the_surface_too(roll):
+    """The keypoints on the bar fix it but not the standoffs' turn about it (stereo
+    fits were 14 deg off, median; some upside down)."""
+    T_true, s_true = _pose(), 0.07
+    bar_z = s_true + 0.0125
+    T_fit = _rolled(_shifted(T_true, s_true - 0.075), roll, 0.075 + 0.0125)
+    T_fit_bar = T_fit[:3, :3] @ np.array([0.0, 0.0, 0.0875]) + T_fit[:3, 3]
+    out = onto_support("handrail", T_fit, {"A": 0.5, "S": 0.075},
+                       _surface(T_true, noise=0.003))
+    assert out is not None
+    T, params, extra = out
+    assert _angle_deg(T[:3, :3], T_true[:3, :3]) < 1.0
+    assert params["S"] == pytest.approx(s_true, abs=0.002)
+    np.testing.assert_allclose(T[:3, 3], T_true[:3, 3], atol=0.003)
+    bar = T[:3, :3] @ np.array([0.0, 0.0, params["S"] + 0.0125]) + T[:3, 3]
+    np.testing.assert_allclose(bar, T_fit_bar, atol=1e-9)
+    np.testing.assert_allclose(bar, T_true[:3, :3] @ [0.0, 0.0, bar_z] + T_true[:3, 3],
+                               atol=0.003)
+    assert abs(abs(extra["support_turn_deg"]) - abs(roll)) < 1.0
 
 
 def test_the_height_stays_inside_the_catalog_range():
@@ -71,7 +108,7 @@ def test_no_surface_under_the_rail_keeps_the_fit(case):
     T = _pose()
     support = {"open space": np.zeros((0, 3)),
                "far behind": _surface(T, z=-0.25),
-               "tilted": _surface(T, tilt_deg=20.0),
+               "tilted": _surface(T, tilt_deg=20.0),  # across the rail, not about it
                "rough": _surface(T, noise=0.03),
                "not mounted": _surface(T)}[case]
     cls = "oru_box" if case == "not mounted" else "handrail"

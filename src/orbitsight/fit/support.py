@@ -1,16 +1,28 @@
-"""Stage 4d: a mounted target's height above the surface it stands on.
+"""Stage 4d: a mounted target's height above, and its turn towards, the surface it
+stands on.
 
 A handrail seen from above shows its bar and the tops of its standoffs; its feet,
 where the standoff height S ends, are hidden behind the bar or in the standoffs'
-own shadow of the view.  The keypoints and the refined points then constrain the
-bar, not S, and the joint fit leaves S where it started (mid-range).  But the
-catalog puts the handrail's origin *on the mounting surface*, and that surface is
-in view around it.  So, after the joint fit: the depth points around the
-detection's mask that lie under the rail (where the feet may be, for any S in the
-catalog range) and form a plane parallel to the rail's base give the height of the
-surface; S becomes the bar's height above it, and the origin moves onto it.  A
-handrail with no such surface under it (open space, or far in front of the hull)
-keeps its fit.
+own shadow of the view.  The keypoints then lie on one line (the bar's ends and
+grip), which fixes the bar but neither S nor the turn of the standoffs about the
+bar; the refined points fix that turn only as well as the few standoff pixels do
+(with stereo depth, badly), and the joint fit leaves S where it started.  But the
+catalog puts the handrail's origin *on the mounting surface*, +z away from it, and
+that surface is in view around the rail.  So, after the joint fit:
+
+1. the depth points around the detection's mask that lie within reach of the bar
+   (a shell about its axis out to where the surface can be for any S in the catalog
+   range, over the bar's length and a margin) are searched for a plane (RANSAC,
+   then least squares on its inliers);
+2. a plane parallel to the bar, at a distance from it that a catalog S allows,
+   under the rail's length, on which most points near it lie within a few
+   millimetres, is the mounting surface;
+3. the handrail turns about its bar until +z points from the surface to the bar,
+   S becomes the bar's height above the surface (clipped to the catalog range), and
+   the origin moves onto it; the bar stays where it was seen.
+
+A handrail with no such surface (open space, or far in front of the hull) keeps its
+fit, and so does every other class.
 """
 
 from __future__ import annotations
@@ -22,14 +34,25 @@ import numpy as np
 
 from orbitsight.catalog import get_template
 
-SUPPORT_PARAM: dict[str, str] = {"handrail": "S"}
-"""Classes whose origin lies on their mounting surface, and the parameter that is
-the height of the rest above it (the catalog's frames)."""
+
+@dataclass(frozen=True)
+class SupportSpec:
+    """How a mounted class stands on its surface (the catalog's frame)."""
+
+    param: str
+    """The parameter that is the height of the rest above the surface."""
+    axis_offset_m: float
+    """The seen part's axis (along x) lies at height param + this."""
+
+
+SUPPORT_PARAM: dict[str, SupportSpec] = {"handrail": SupportSpec("S", 0.0125)}
+"""Classes whose origin lies on their mounting surface: the handrail's bar, 25 mm
+thick, has its axis 12.5 mm above the standoffs' height S."""
 
 
 @dataclass(frozen=True)
 class SupportConfig:
-    """Finding the mounting surface under a fitted target."""
+    """Finding the mounting surface of a fitted target."""
 
     inner_px: int = 3
     """The ring of pixels searched starts this far outside the detection's mask ..."""
@@ -38,17 +61,26 @@ class SupportConfig:
     max_points: int = 4000
     """Ring points kept (every n-th)."""
     lateral_m: float = 0.12
-    """Half width of the region under the rail, across it, metres (and its margin
-    beyond the standoffs along it)."""
+    """Reach beyond the bar's ends, and across it on the surface, metres."""
     margin_m: float = 0.01
-    """Slack of the height window beyond the catalog range of the parameter, metres."""
+    """Slack of the surface's distance beyond what the catalog range allows, metres."""
+    inlier_m: float = 0.008
+    """Largest distance of a point from the plane to count as on it, metres."""
+    iterations: int = 64
+    """RANSAC draws of three points (a fixed seed: the same input, the same answer)."""
     min_points: int = 30
-    """Fewest points in the region for a surface."""
-    max_mad_m: float = 0.006
-    """Median absolute deviation from the fitted plane above which the points are
-    not one surface, metres."""
-    max_tilt_deg: float = 10.0
-    """Largest angle between that plane and the target's base."""
+    """Fewest points on the surface."""
+    band_m: float = 0.03
+    """Points this close to the plane (metres) ..."""
+    min_on_plane: float = 0.5
+    """... must lie within ``inlier_m`` of it at least this often: else they are a
+    rough or curved surface (or several), not one plane."""
+    max_bar_tilt_deg: float = 10.0
+    """Largest angle between the plane and the bar."""
+    min_span: float = 0.5
+    """The points on the plane must spread along the bar over at least this fraction
+    of the standoffs' distance A (5th to 95th percentile): a surface under the whole
+    rail, not a strip that another surface happens to cross."""
 
 
 def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = SupportConfig()
@@ -66,41 +98,81 @@ def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = S
     return p[::step]
 
 
+def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """(unit normal, offset d with n . p = d, inlier mask) of the dominant plane of the
+    (N, 3) points, or None."""
+    rng = np.random.default_rng(0)
+    best = None
+    for _ in range(cfg.iterations):
+        a, b, c = q[rng.choice(len(q), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n /= norm
+        inl = np.abs(q @ n - n @ a) <= cfg.inlier_m
+        if best is None or inl.sum() > best.sum():
+            best = inl
+    if best is None or best.sum() < cfg.min_points:
+        return None
+    s = q[best]
+    centre = s.mean(axis=0)
+    n = np.linalg.svd(s - centre, full_matrices=False)[2][2]
+    d = float(n @ centre)
+    inl = np.abs(q @ n - d) <= cfg.inlier_m
+    return n, d, inl
+
+
 def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float],
                  support: np.ndarray, cfg: SupportConfig = SupportConfig()):
-    """(T_cam_obj, params, extras) with the origin moved onto the mounting surface
-    found in ``support`` (N, 3) camera-frame points, or None when there is none (or
-    the class has no mounting surface)."""
-    name = SUPPORT_PARAM.get(class_name)
-    if name is None or support is None or len(support) < cfg.min_points:
+    """(T_cam_obj, params, extras) of the target stood on the mounting surface found
+    in ``support`` (N, 3) camera-frame points, or None when there is none (or the class
+    has no mounting surface)."""
+    spec = SUPPORT_PARAM.get(class_name)
+    if spec is None or support is None or len(support) < cfg.min_points:
         return None
-    tpl = get_template(class_name)
-    lo, hi = tpl.param_ranges[name]
+    lo, hi = get_template(class_name).param_ranges[spec.param]
     R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
+    h = params[spec.param]
+    axis_z = h + spec.axis_offset_m
     q = (np.asarray(support, np.float64) - t) @ R  # object frame
-    h = params[name]
-    half = 0.5 * params.get("A", 0.0) + cfg.lateral_m
-    # where the surface can be: under the rail, at a height giving a parameter in range
-    sel = ((np.abs(q[:, 0]) <= half) & (np.abs(q[:, 1]) <= cfg.lateral_m)
-           & (q[:, 2] >= h - hi - cfg.margin_m) & (q[:, 2] <= h - lo + cfg.margin_m))
+    # within reach of the bar's axis: out to the surface for the largest S, across it
+    radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
+    near = lo + spec.axis_offset_m - cfg.margin_m
+    far = np.hypot(hi + spec.axis_offset_m + cfg.margin_m, cfg.lateral_m)
+    sel = (np.abs(q[:, 0]) <= 0.5 * params.get("A", 0.0) + cfg.lateral_m) & (
+        radial >= near) & (radial <= far)
     if sel.sum() < cfg.min_points:
         return None
-    s = q[sel]
-    # z = a x + b y + c, twice: least squares, then again without the points beyond 3 MAD
-    keep = np.ones(len(s), bool)
-    for _ in range(2):
-        A = np.c_[s[keep, :2], np.ones(keep.sum())]
-        coef, *_ = np.linalg.lstsq(A, s[keep, 2], rcond=None)
-        res = s[:, 2] - np.c_[s[:, :2], np.ones(len(s))] @ coef
-        mad = float(np.median(np.abs(res[keep])))
-        keep = np.abs(res) <= max(3.0 * mad, 1e-4)
-        if keep.sum() < cfg.min_points:
-            return None
-    tilt = float(np.degrees(np.arctan(np.hypot(coef[0], coef[1]))))
-    if mad > cfg.max_mad_m or tilt > cfg.max_tilt_deg:
+    found = _plane(q[sel], cfg)
+    if found is None:
         return None
-    new_h = float(np.clip(h - coef[2], lo, hi))
-    T = np.array(T_cam_obj, np.float64, copy=True)
-    T[:3, 3] = t + R[:, 2] * (h - new_h)
-    return T, {**params, name: new_h}, {"support_points": int(keep.sum()),
-                                        "support_shift_m": float(h - new_h)}
+    n, d, inl = found
+    off = np.abs(q[sel] @ n - d)
+    on_plane = inl.sum() / max(int((off <= cfg.band_m).sum()), 1)
+    bar_tilt = float(np.degrees(np.arcsin(min(1.0, abs(n[0])))))
+    dist = float(d - n @ np.array([0.0, 0.0, axis_z]))  # plane minus bar, along n
+    if dist > 0:  # n points from the bar to the surface: turn it round
+        n, d, dist = -n, -d, -dist
+    dist = -dist  # the bar's height above the surface
+    x_on = q[sel][inl, 0]
+    span = float(np.subtract(*np.percentile(x_on, [95, 5]))) if len(x_on) else 0.0
+    if (inl.sum() < cfg.min_points or on_plane < cfg.min_on_plane
+            or bar_tilt > cfg.max_bar_tilt_deg
+            or span < cfg.min_span * params.get("A", 0.0)
+            or not near <= dist <= hi + spec.axis_offset_m + cfg.margin_m):
+        return None
+    # +z from the surface to the bar, square to the bar
+    z_new = n - n[0] * np.array([1.0, 0.0, 0.0])
+    z_new /= np.linalg.norm(z_new)
+    y_new = np.cross(z_new, [1.0, 0.0, 0.0])
+    R_new = R @ np.column_stack([[1.0, 0.0, 0.0], y_new, z_new])
+    new_h = float(np.clip(dist - spec.axis_offset_m, lo, hi))
+    bar = R @ np.array([0.0, 0.0, axis_z]) + t  # the bar's centre stays
+    T = np.eye(4)
+    T[:3, :3] = R_new
+    T[:3, 3] = bar - R_new @ np.array([0.0, 0.0, new_h + spec.axis_offset_m])
+    turn = float(np.degrees(np.arctan2(z_new[1] * -1.0, z_new[2])))
+    return T, {**params, spec.param: new_h}, {"support_points": int(inl.sum()),
+                                              "support_shift_m": float(h - new_h),
+                                              "support_turn_deg": turn}
