@@ -68,6 +68,9 @@ class SupportConfig:
     """Largest distance of a point from the plane to count as on it, metres."""
     iterations: int = 64
     """RANSAC draws of three points (a fixed seed: the same input, the same answer)."""
+    ransac_points: int = 1000
+    """Points (every n-th) the draws are made and scored on; the plane is then fitted
+    to all of its inliers."""
     min_points: int = 30
     """Fewest points on the surface."""
     band_m: float = 0.03
@@ -90,9 +93,14 @@ def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = S
     m8 = np.asarray(mask, np.uint8)
     if not m8.any():
         return np.zeros((0, 3))
-    far = cv2.distanceTransform(1 - m8, cv2.DIST_L2, 3)
+    # only the mask's box grown by the ring's width: the distance transform's window
+    ys, xs = np.nonzero(m8.any(axis=1))[0], np.nonzero(m8.any(axis=0))[0]
+    r = cfg.outer_px + 1
+    y0, y1 = max(ys[0] - r, 0), min(ys[-1] + r + 1, m8.shape[0])
+    x0, x1 = max(xs[0] - r, 0), min(xs[-1] + r + 1, m8.shape[1])
+    far = cv2.distanceTransform(1 - m8[y0:y1, x0:x1], cv2.DIST_L2, 3)
     ring = (far > cfg.inner_px) & (far <= cfg.outer_px)
-    p = points_cam[ring].astype(np.float64)
+    p = points_cam[y0:y1, x0:x1][ring].astype(np.float64)
     p = p[np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0)]
     step = max(1, len(p) // cfg.max_points)
     return p[::step]
@@ -102,18 +110,21 @@ def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.nda
     """(unit normal, offset d with n . p = d, inlier mask) of the dominant plane of the
     (N, 3) points, or None."""
     rng = np.random.default_rng(0)
-    best = None
-    for _ in range(cfg.iterations):
-        a, b, c = q[rng.choice(len(q), 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n /= norm
-        inl = np.abs(q @ n - n @ a) <= cfg.inlier_m
-        if best is None or inl.sum() > best.sum():
-            best = inl
-    if best is None or best.sum() < cfg.min_points:
+    # hypotheses drawn and scored on at most ``ransac_points`` of the points
+    sample = q[::max(1, len(q) // cfg.ransac_points)]
+    draws = rng.integers(0, len(sample), (cfg.iterations, 3))
+    a, b, c = sample[draws[:, 0]], sample[draws[:, 1]], sample[draws[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    if not ok.any():
+        return None
+    normals = normals[ok] / norms[ok, None]
+    offsets = np.einsum("ij,ij->i", normals, a[ok])
+    votes = (np.abs(sample @ normals.T - offsets) <= cfg.inlier_m).sum(axis=0)
+    k = int(np.argmax(votes))
+    best = np.abs(q @ normals[k] - offsets[k]) <= cfg.inlier_m
+    if best.sum() < cfg.min_points:
         return None
     s = q[best]
     centre = s.mean(axis=0)
