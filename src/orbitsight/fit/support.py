@@ -12,8 +12,8 @@ that surface is in view around the rail.  So, after the joint fit:
 
 1. the depth points around the detection's mask that lie within reach of the bar
    (a shell about its axis out to where the surface can be for any S in the catalog
-   range, over the bar's length and a margin) are searched for a plane (RANSAC,
-   then least squares on its inliers);
+   range, over the bar's length and a margin) are searched for a plane (Open3D's
+   RANSAC ``segment_plane``, as the map's background planes are);
 2. a plane parallel to the bar, at a distance from it that a catalog S allows,
    under the rail's length, on which most points near it lie within a few
    millimetres, is the mounting surface;
@@ -66,11 +66,8 @@ class SupportConfig:
     """Slack of the surface's distance beyond what the catalog range allows, metres."""
     inlier_m: float = 0.008
     """Largest distance of a point from the plane to count as on it, metres."""
-    iterations: int = 64
+    iterations: int = 100
     """RANSAC draws of three points (a fixed seed: the same input, the same answer)."""
-    ransac_points: int = 1000
-    """Points (every n-th) the draws are made and scored on; the plane is then fitted
-    to all of its inliers."""
     min_points: int = 30
     """Fewest points on the surface."""
     band_m: float = 0.03
@@ -108,29 +105,21 @@ def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = S
 
 def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.ndarray] | None:
     """(unit normal, offset d with n . p = d, inlier mask) of the dominant plane of the
-    (N, 3) points, or None."""
-    rng = np.random.default_rng(0)
-    # hypotheses drawn and scored on at most ``ransac_points`` of the points
-    sample = q[::max(1, len(q) // cfg.ransac_points)]
-    draws = rng.integers(0, len(sample), (cfg.iterations, 3))
-    a, b, c = sample[draws[:, 0]], sample[draws[:, 1]], sample[draws[:, 2]]
-    normals = np.cross(b - a, c - a)
-    norms = np.linalg.norm(normals, axis=1)
-    ok = norms > 1e-9
-    if not ok.any():
+    (N, 3) points (Open3D's RANSAC ``segment_plane``, seeded), or None."""
+    import open3d as o3d
+
+    if len(q) < max(cfg.min_points, 3):
         return None
-    normals = normals[ok] / norms[ok, None]
-    offsets = np.einsum("ij,ij->i", normals, a[ok])
-    votes = (np.abs(sample @ normals.T - offsets) <= cfg.inlier_m).sum(axis=0)
-    k = int(np.argmax(votes))
-    best = np.abs(q @ normals[k] - offsets[k]) <= cfg.inlier_m
-    if best.sum() < cfg.min_points:
+    o3d.utility.random.seed(0)  # RANSAC: the same points give the same plane
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
+    model, idx = pcd.segment_plane(cfg.inlier_m, 3, cfg.iterations)
+    if len(idx) < cfg.min_points:
         return None
-    s = q[best]
-    centre = s.mean(axis=0)
-    n = np.linalg.svd(s - centre, full_matrices=False)[2][2]
-    d = float(n @ centre)
-    inl = np.abs(q @ n - d) <= cfg.inlier_m
+    n = np.asarray(model[:3], np.float64)
+    norm = np.linalg.norm(n)
+    n, d = n / norm, -float(model[3]) / norm  # a x + b y + c z + e = 0  ->  n . p = d
+    inl = np.zeros(len(q), bool)
+    inl[np.asarray(idx, np.int64)] = True
     return n, d, inl
 
 
