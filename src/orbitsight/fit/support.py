@@ -151,10 +151,9 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     off = np.abs(q[sel] @ n - d)
     on_plane = inl.sum() / max(int((off <= cfg.band_m).sum()), 1)
     bar_tilt = float(np.degrees(np.arcsin(min(1.0, abs(n[0])))))
-    dist = float(d - n @ np.array([0.0, 0.0, axis_z]))  # plane minus bar, along n
-    if dist > 0:  # n points from the bar to the surface: turn it round
+    dist = float(n @ np.array([0.0, 0.0, axis_z]) - d)  # the bar's height above the plane
+    if dist < 0:  # n pointed from the bar to the surface: turn it round
         n, d, dist = -n, -d, -dist
-    dist = -dist  # the bar's height above the surface
     x_on = q[sel][inl, 0]
     span = float(np.subtract(*np.percentile(x_on, [95, 5]))) if len(x_on) else 0.0
     if (inl.sum() < cfg.min_points or on_plane < cfg.min_on_plane
@@ -172,7 +171,7 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     T = np.eye(4)
     T[:3, :3] = R_new
     T[:3, 3] = bar - R_new @ np.array([0.0, 0.0, new_h + spec.axis_offset_m])
-    turn = float(np.degrees(np.arctan2(z_new[1] * -1.0, z_new[2])))
+    turn = float(np.degrees(np.arctan2(-z_new[1], z_new[2])))
     return T, {**params, spec.param: new_h}, {"support_points": int(inl.sum()),
                                               "support_shift_m": float(h - new_h),
                                               "support_turn_deg": turn}
