@@ -155,7 +155,8 @@ def sun_visible_from(rc, other: SunMap, pix: np.ndarray, facing: np.ndarray, gid
     disparity of its nearest surfaces, up to a third of the image), which the lattice
     samples like a first view; occlusion and shadow edges, scattered pixels, find no
     lattice corners around them and cast their own rays.  So a shadow edge is as sharp
-    as in the first view; what can differ is a feature under a pixel wide there.
+    as in the first view, and what can be missed is what the first view's lattice can
+    miss: a feature narrower than the coarsest lattice.
     """
     R_cw = np.ascontiguousarray(other.T_world_cam[:3, :3].T, np.float32)
     o = other.T_world_cam[:3, 3].astype(np.float32)
