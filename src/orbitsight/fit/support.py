@@ -140,25 +140,26 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
     near = lo + spec.axis_offset_m - cfg.margin_m
     far = np.hypot(hi + spec.axis_offset_m + cfg.margin_m, cfg.lateral_m)
-    sel = (np.abs(q[:, 0]) <= 0.5 * params.get("A", 0.0) + cfg.lateral_m) & (
-        radial >= near) & (radial <= far)
+    length = params.get("A", 0.0)
+    sel = (np.abs(q[:, 0]) <= 0.5 * length + cfg.lateral_m) & (radial >= near) & (radial <= far)
     if sel.sum() < cfg.min_points:
         return None
-    found = _plane(q[sel], cfg)
+    q = q[sel]
+    found = _plane(q, cfg)
     if found is None:
         return None
     n, d, inl = found
-    off = np.abs(q[sel] @ n - d)
+    off = np.abs(q @ n - d)
     on_plane = inl.sum() / max(int((off <= cfg.band_m).sum()), 1)
     bar_tilt = float(np.degrees(np.arcsin(min(1.0, abs(n[0])))))
     dist = float(n @ np.array([0.0, 0.0, axis_z]) - d)  # the bar's height above the plane
     if dist < 0:  # n pointed from the bar to the surface: turn it round
         n, d, dist = -n, -d, -dist
-    x_on = q[sel][inl, 0]
+    x_on = q[inl, 0]
     span = float(np.subtract(*np.percentile(x_on, [95, 5]))) if len(x_on) else 0.0
     if (inl.sum() < cfg.min_points or on_plane < cfg.min_on_plane
             or bar_tilt > cfg.max_bar_tilt_deg
-            or span < cfg.min_span * params.get("A", 0.0)
+            or span < cfg.min_span * length
             or not near <= dist <= hi + spec.axis_offset_m + cfg.margin_m):
         return None
     # +z from the surface to the bar, square to the bar
