@@ -61,6 +61,12 @@ class LiftedKeypoints:
     """(k,) bool: the keypoint was predicted and has depth support."""
     weight: np.ndarray
     """(k,) float64 in [0, 1]: confidence for fitting (p times depth support)."""
+    rays: np.ndarray | None = None
+    """(k, 3) float64 rays scaled to z = 1 of the predicted keypoints inside the image,
+    with or without depth (NaN rows otherwise); None when not computed.  A keypoint
+    seen in 2-D but without depth still fixes its ray (``fit.object``)."""
+    presence: np.ndarray | None = None
+    """(k,) float64 the detector's p of the keypoints that have a ray (0 elsewhere)."""
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ def _inputs(cls: str, seed: int):
 # (class, seed, keypoints kept, translation tolerance m).  With no keypoint the box's
 # extent along the view axis is not seen (its far faces are hidden): H stays at its
 # start and the centre moves by half the difference along the ray (3.7 cm here).
-CLOUD = FitConfig(cloud_only=True)
+CLOUD = FitConfig(cloud_only=True, cloud_min_seen=0)  # the cloud alone may place it
 CASES = [("oru_box", 0, 2, 0.01), ("oru_box", 0, 0, 0.05), ("grapple_fixture", 0, 2, 0.01),
          ("handrail", 0, 0, 0.02), ("antenna_dish", 1, 0, 0.01), ("solar_panel", 0, 0, 0.03)]
 

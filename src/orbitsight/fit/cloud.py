@@ -78,10 +78,12 @@ def cloud_hypotheses(
     keep: int = 4,
     kp_scale_m: float = 0.05,
     kp_weight: float = 0.2,
+    kp_ray_only: np.ndarray | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Up to ``keep`` poses (R (3, 3), t (3,)) of the template from (N, 3) camera-frame
     points, best first; (k, 3) lifted keypoints where ``kp_valid`` add their distance
-    to the score."""
+    to the score (for those where ``kp_ray_only`` is True: their distance from the
+    ray through kp_cam's row)."""
     cfg = JointConfig() if cfg is None else cfg
     tpl = get_template(class_name)
     pts = np.asarray(points_cam, np.float64)
@@ -90,13 +92,18 @@ def cloud_hypotheses(
     c_cloud, E = _pca(pts)
     model_kp = tpl.keypoints_at(params)
     kv = np.flatnonzero(kp_valid)
+    u = kp_cam[kv] / np.linalg.norm(kp_cam[kv], axis=1, keepdims=True) if len(kv) else None
+    ray = (np.zeros(len(kv), bool) if kp_ray_only is None
+           else np.asarray(kp_ray_only, bool)[kv])
     scored = []
     for P in _signed_permutations():
         R = E @ P @ M.T
         t = visible_translation(tpl.name, params, R, c_cloud)
         cost = robust_cost(tpl.name, R, t, params, pts, cfg)
         if len(kv):
-            d = np.linalg.norm(model_kp[kv] @ R.T + t - kp_cam[kv], axis=1)
+            e = model_kp[kv] @ R.T + t - kp_cam[kv]
+            e[ray] -= np.sum(e[ray] * u[ray], axis=1, keepdims=True) * u[ray]
+            d = np.linalg.norm(e, axis=1)
             cost += kp_weight * float(np.mean(_robust(d, kp_scale_m) ** 2))
         scored.append((cost, R, t))
     scored.sort(key=lambda s: s[0])

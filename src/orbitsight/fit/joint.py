@@ -8,7 +8,8 @@ of residuals:
   (``Model.sdf``, object frame), at most ``max_points`` of them;
 * lifted keypoints, split along each keypoint's ray: the part across the ray is
   as good as the 2-D keypoint, the part along it carries the lifting bias of
-  silhouette and hidden keypoints (``refine.lift``) and is weighted down;
+  silhouette and hidden keypoints (``refine.lift``) and is weighted down; a
+  keypoint seen in 2-D without depth (``kp_ray_only``) keeps only the part across;
 * a prior tying the parameters measured on the cloud (``fit.size``: the dish
   diameter from its rim) to that measure, as the signed distance of visible points
   cannot tell a dish larger than its rim; keypoint-measured parameters get none.
@@ -117,7 +118,9 @@ def _robust_slope(r: np.ndarray, f: float) -> np.ndarray:
     phi = np.sqrt(2.0 * (np.sqrt(1.0 + (r / f) ** 2) - 1.0)) * f
     with np.errstate(invalid="ignore", divide="ignore"):
         d = a / (np.sqrt(1.0 + (r / f) ** 2) * phi)
-    return np.where(a < 1e-9 * f, 1.0, d)
+    # below 1e-4 f the slope is 1 to 1e-8, and sqrt(1 + (r/f)^2) - 1 rounds to 0 near
+    # 1e-8 f (an infinite slope): the limit is used there
+    return np.where(a < 1e-4 * f, 1.0, d)
 
 
 def finite_rows(points: np.ndarray) -> np.ndarray:
@@ -148,6 +151,7 @@ def refine_joint(
     prior: dict[str, float] | None = None,
     prior_mask: np.ndarray | None = None,
     cfg: JointConfig = JointConfig(),
+    kp_ray_only: np.ndarray | None = None,
     _probe: list | None = None,
 ) -> JointResult:
     """Refine pose R0 (3, 3), t0 (3,) and ``params0`` against (N, 3) camera-frame
@@ -157,6 +161,8 @@ def refine_joint(
     lifted depth is the visible surface in front of them) keep their ray and bound
     the depth from one side only: the model keypoint may lie behind, not in front.
     The parameter prior applies where ``prior_mask`` (P,) is True (default: none).
+    Keypoints where ``kp_ray_only`` (k,) is True are rays (any point of kp_cam's
+    row on the ray will do): only their distance across the ray counts.
     """
     tpl = get_template(class_name)
     names = tpl.param_names
@@ -174,6 +180,10 @@ def refine_joint(
     # along the ray only confident inliers are two-sided; the rest (likely hidden: the
     # visible surface lies in front of them) only bound the depth from the front
     inl = inl[kv] & (np.asarray(kp_weight, np.float64)[kv] >= cfg.two_sided_min_weight)
+    # along the ray: a_w for two-sided keypoints, one-sided (1) for the rest, none for rays
+    ray_only = (np.zeros(len(kv), bool) if kp_ray_only is None
+                else np.asarray(kp_ray_only, bool)[kv])
+    a_w = np.where(ray_only, 0.0, np.where(inl, cfg.along_ray_weight, 1.0))
     n_pts, n_kp = max(len(pts), 1), max(len(kv), 1)
     g_sdf = cfg.sdf_weight / np.sqrt(n_pts)
     g_kp = cfg.keypoint_weight / np.sqrt(n_kp)
@@ -183,7 +193,6 @@ def refine_joint(
     psdf = parametric_sdf(tpl.name, cfg.lod)
     basis = keypoint_basis(tpl.name)
     sel = order[kv]
-    a_w = cfg.along_ray_weight
     # per keypoint projector across its ray
     proj = np.eye(3)[None] - u[:, :, None] * u[:, None, :] if len(kv) else np.zeros((0, 3, 3))
 
@@ -200,7 +209,7 @@ def refine_joint(
         e = kp_obj[sel] @ R.T + t - obs
         along = np.sum(e * u, axis=1)
         perp = e - along[:, None] * u
-        along = np.where(inl, a_w * along, np.minimum(along, 0.0))
+        along = a_w * np.where(inl, along, np.minimum(along, 0.0))
         return np.concatenate([(g_kp * wk[:, None] * _robust(perp, s_kp)).ravel(),
                                g_kp * wk * _robust(along, s_kp)])
 
@@ -245,8 +254,8 @@ def refine_joint(
                 step = h if p[j] + h <= hi[j] else -h
                 pj[j] += step
                 de[:, :, 6 + j] = (keypoints_fast(tpl, pj)[sel] - kp_obj[sel]) @ R.T / step
-        a_eff = np.where(inl, a_w * along, np.minimum(along, 0.0))
-        da = np.where(inl, a_w, (along < 0.0).astype(float))
+        a_eff = a_w * np.where(inl, along, np.minimum(along, 0.0))
+        da = a_w * np.where(inl, 1.0, (along < 0.0).astype(float))
         J_perp = (g_kp * wk[:, None, None] * _robust_slope(perp, s_kp)[:, :, None]
                   * (proj @ de))
         J_along = (g_kp * wk * _robust_slope(a_eff, s_kp) * da)[:, None] * np.einsum(

@@ -31,6 +31,14 @@ from orbitsight.fit.size import (
 from orbitsight.fit.support import SupportConfig, onto_support
 from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
 
+#: Classes the cloud-only fit places by default.  Measured on ``make eval``'s
+#: recordings (docs/fitting.md section 7): box, grapple fixture and handrail land
+#: within about 2 degrees and 0.5 % of the distance; the fuel tank's turn about its
+#: axis and the solar panel's side of the hinge are guesses (median rotation
+#: errors near 100 degrees), and the antenna dish's cloud fit failed on two of the
+#: map recordings.
+CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail")
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -62,18 +70,28 @@ class FitConfig:
     max_median_m: float = 0.015
     """A fit whose median absolute signed distance exceeds this did not converge, metres
     (the median, as a few stray points of a neighbour must not fail a good fit)."""
-    cloud_only: bool = False
+    cloud_only: bool | tuple[str, ...] = CLOUD_ONLY_CLASSES
     """Fewer than 3 keypoints with depth: fit from the refined cloud (``fit.cloud``)
-    with the 1-2 keypoints as constraints, instead of skipping.  Off by default: on
-    unseen scenes it places grapple fixtures and handrails well but fuel tanks and
-    solar panels badly (median rotation 77-134 deg, docs/fitting.md section 7), and a
-    wrong model is worse for a planner than a stated skip."""
+    with the 1-2 keypoints and the rays of those seen without depth as constraints,
+    instead of skipping: True for every class, a tuple for those classes, False for
+    none.  The default, ``CLOUD_ONLY_CLASSES``, leaves out the classes it places
+    badly (docs/fitting.md section 7): a wrong model is worse for a planner than a
+    stated skip."""
+    cloud_min_seen: int = 2
+    """Fewest keypoints seen (with depth, or as rays) for a cloud-only fit: with fewer,
+    a rail's length or a box's far side is a guess (map92002's handrail, seen with no
+    keypoint, was placed 86 degrees off at mid-range sizes)."""
     cloud_starts: int = 4
     """Cloud-only fit: best-scored PCA hypotheses refined briefly."""
     cloud_start_max_nfev: int = 10
     """Residual evaluations per scale of each brief refinement."""
     cloud_coarse_scales_m: tuple[float, ...] = (0.03,)
     """Wider soft-L1 scales of the brief refinements (rough PCA starts), metres."""
+    rays: bool = True
+    """Keypoints seen in 2-D (p >= ``ray_min_presence``) but without depth join the
+    joint fit as rays: their distance across the ray counts, their depth does not."""
+    ray_min_presence: float = 0.5
+    """Fewest p for a keypoint without depth to count as a ray."""
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
@@ -127,8 +145,9 @@ def fit_object(
     valid &= weight > 0
     obs = np.where(valid[:, None], obs, 0.0)
     n = int(valid.sum())
+    rays = _rays(lifted, valid, pts, cfg)
     if n < 2:
-        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n, rays)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -142,7 +161,7 @@ def fit_object(
         if continuous:  # the roll about the line is the symmetry: one start is enough
             starts = starts[:1]
     elif n < 3:
-        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n, rays)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -160,14 +179,39 @@ def fit_object(
         R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
         starts = [(R, t)]
 
-    best = _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg)
+    best = _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg,
+                   rays=rays)
     med = best.median_abs_sdf_m
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
     best, extra = _on_support(tpl, best, support, cfg)
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
-                     **extra)
+                     rays_used=int(rays[1].sum()), **extra)
+
+
+def _rays(lifted: LiftedKeypoints, valid: np.ndarray, pts: np.ndarray, cfg: FitConfig):
+    """(kp_cam (k, 3), ray_only (k,), weight (k,)) of the keypoints seen in 2-D but
+    without depth (``FitConfig.rays``), each row at the cloud's median depth on its
+    ray (any point of the ray would do); ray_only is all False without rays."""
+    k = len(valid)
+    none = (np.zeros((k, 3)), np.zeros(k, bool), np.zeros(k))
+    if not cfg.rays or lifted.rays is None or lifted.presence is None:
+        return none
+    ray = np.asarray(lifted.rays, np.float64).reshape(k, 3)
+    p = np.asarray(lifted.presence, np.float64).reshape(k)
+    only = ~valid & np.all(np.isfinite(ray), axis=1) & (p >= cfg.ray_min_presence)
+    if not only.any():
+        return none
+    z = float(np.median(pts[:, 2]))
+    return np.where(only[:, None], ray * z, 0.0), only, np.where(only, p, 0.0)
+
+
+def _merge_rays(obs, valid, weight, rays):
+    """obs, valid, weight with the ray-only keypoints added, and the ray-only mask."""
+    r_obs, only, r_w = rays
+    return (np.where(only[:, None], r_obs, obs), valid | only, np.where(only, r_w, weight),
+            only)
 
 
 def _on_support(tpl, best, support, cfg: FitConfig):
@@ -183,10 +227,14 @@ def _on_support(tpl, best, support, cfg: FitConfig):
 
 
 def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: FitConfig,
-            prior_mask=None):
+            prior_mask=None, rays=None):
     """Joint fits from ``starts`` (the best ``roll_candidates`` by initial cost), the
     cloud-measured sizes again at the best one's pose: the best JointResult.
-    ``prior_mask`` (P,) adds parameters tied to their start (cloud-only extents)."""
+    ``prior_mask`` (P,) adds parameters tied to their start (cloud-only extents);
+    ``rays`` (from ``_rays``) adds the keypoints seen without depth."""
+    only = None
+    if rays is not None and rays[1].any():
+        obs, valid, weight, only = _merge_rays(obs, valid, weight, rays)
     results = []
     from_cloud = cloud_param_mask(tpl.name)
     if prior_mask is not None:
@@ -203,7 +251,7 @@ def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: F
         p_start = size_from_cloud(tpl.name, params, (pts - t) @ R)
         results.append(refine_joint(tpl.name, R, t, p_start, sub, obs, valid, weight,
                                     order=order, kp_inlier=inliers, prior=p_start,
-                                    prior_mask=from_cloud, cfg=first))
+                                    prior_mask=from_cloud, cfg=first, kp_ray_only=only))
     best = min(results, key=lambda r: r.cost)
     R, t = best.T_cam_obj[:3, :3], best.T_cam_obj[:3, 3]
     p_cloud = size_from_cloud(tpl.name, best.params, (pts - t) @ R)
@@ -215,7 +263,7 @@ def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: F
                 cfg.joint, max_nfev=cfg.refit_max_nfev)
             best = refine_joint(tpl.name, R, t, p_cloud, sub, obs, valid, weight, order=order,
                                 kp_inlier=inliers, prior=p_cloud, prior_mask=from_cloud,
-                                cfg=jcfg)
+                                cfg=jcfg, kp_ray_only=only)
         else:
             best = replace(best, params=p_cloud)
     return best
@@ -236,33 +284,40 @@ def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> O
 
 
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
-                n: int) -> ObjectEstimate | Skip:
+                n: int, rays) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
     each refined briefly (the 0-2 keypoints as constraints), the best refined fully."""
     few = f"too few keypoints with depth ({n} < 3)"
-    if not cfg.cloud_only:
+    if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
+    seen = n + int(rays[1].sum())
+    if seen < cfg.cloud_min_seen:
+        return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs "
+                    f"{cfg.cloud_min_seen})", index)
     params = tpl.default_params()
     if n >= 2:
         params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
-    starts = cloud_hypotheses(tpl.name, params, sub, obs, valid, cfg.joint,
-                              keep=max(cfg.cloud_starts, 1))
+    obs_r, valid_r, weight_r, only = _merge_rays(obs, valid, weight, rays)
+    starts = cloud_hypotheses(tpl.name, params, sub, obs_r, valid_r, cfg.joint,
+                              keep=max(cfg.cloud_starts, 1), kp_ray_only=only)
     quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
                     coarse_sdf_scales_m=cfg.cloud_coarse_scales_m)
     from_cloud = cloud_param_mask(tpl.name)
     brief = []
     for R, t in starts:
         p0 = size_from_cloud(tpl.name, params, (pts - t) @ R)
-        brief.append(refine_joint(tpl.name, R, t, p0, sub, obs, valid, weight, kp_inlier=valid,
-                                  prior=p0, prior_mask=from_cloud, cfg=quick))
+        brief.append(refine_joint(tpl.name, R, t, p0, sub, obs_r, valid_r, weight_r,
+                                  kp_inlier=valid_r, prior=p0, prior_mask=from_cloud, cfg=quick,
+                                  kp_ray_only=only))
     b = min(brief, key=lambda r: r.cost)
     R = b.T_cam_obj[:3, :3]
     p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
     best = _refine(tpl, pts, obs, valid, weight, [(R, t)], p_ext, np.arange(len(obs)), valid,
-                   cfg, prior_mask=extent_mask(tpl.name))
+                   cfg, prior_mask=extent_mask(tpl.name), rays=rays)
     med = best.median_abs_sdf_m
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
-    return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True)
+    return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
+                     rays_used=int(only.sum()))

@@ -108,6 +108,8 @@ def lift_keypoints(
     keypoints (p < ``min_presence``, NaN, outside the image, fewer than
     ``min_support`` mask depths) are NaN rows with valid False and weight 0.
     weight = p * min(1, valid mask depths in the window / ``full_support``).
+    ``rays`` and ``presence`` keep the ray and p of every predicted keypoint inside
+    the image, with depth or without (NaN and 0 for the rest).
     """
     kp = np.asarray(det.keypoints, np.float64).reshape(-1, 3)
     mask = np.asarray(det.mask, bool)
@@ -119,6 +121,8 @@ def lift_keypoints(
     valid = np.zeros(k, bool)
     weight = np.zeros(k)
     rays = keypoint_rays(kp[:, :2], K, dist) if K is not None else None
+    seen = np.full((k, 3), np.nan)
+    presence = np.zeros(k)
     r = cfg.radius_px
     z_img = depth.depth
     for i, (x, y, p) in enumerate(kp):
@@ -126,6 +130,11 @@ def lift_keypoints(
             continue
         if not (-0.5 <= x < w - 0.5 and -0.5 <= y < h - 0.5):
             continue
+        ray = rays[i] if rays is not None else _ray_from_cloud(
+            depth.points_cam, x, y, cfg.ray_fit_radius_px)
+        if ray is None or not np.all(np.isfinite(ray)):
+            continue
+        seen[i], presence[i] = ray, float(np.clip(p, 0.0, 1.0))
         ui, vi = int(round(x)), int(round(y))
         u0, u1, v0, v1 = max(ui - r, 0), min(ui + r + 1, w), max(vi - r, 0), min(vi + r + 1, h)
         m = mask[v0:v1, u0:u1]
@@ -133,10 +142,6 @@ def lift_keypoints(
         ok = m & np.isfinite(zw) & (zw > 0)
         z = zw[ok]
         if len(z) < cfg.min_support:
-            continue
-        ray = rays[i] if rays is not None else _ray_from_cloud(
-            depth.points_cam, x, y, cfg.ray_fit_radius_px)
-        if ray is None or not np.all(np.isfinite(ray)):
             continue
         zq = float(np.quantile(z, cfg.depth_quantile))
         if cfg.nearest > 0:
@@ -148,4 +153,5 @@ def lift_keypoints(
         out[i] = zq * ray
         valid[i] = True
         weight[i] = float(np.clip(p, 0.0, 1.0)) * min(1.0, len(z) / cfg.full_support)
-    return LiftedKeypoints(points_cam=out, valid=valid, weight=weight)
+    return LiftedKeypoints(points_cam=out, valid=valid, weight=weight, rays=seen,
+                           presence=presence)

@@ -1,0 +1,142 @@
+"""Keypoints seen in 2-D without depth: their rays in ``refine.lift`` and as
+constraints across the ray in ``fit.joint`` and ``fit.object``."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scenes as S
+
+from orbitsight.fit import FitConfig, Skip, fit_object
+from orbitsight.fit.joint import refine_joint
+from orbitsight.refine import lift_keypoints, refine_mask
+from orbitsight.refine.lift import keypoint_rays
+from orbitsight.structures import LiftedKeypoints
+
+EYE = np.eye(4)
+CLOUD = FitConfig(cloud_only=True, cloud_min_seen=0)  # the cloud alone may place it
+
+
+def _inputs(cls: str, seed: int):
+    fr, params, T = S.scene(cls, seed)
+    det = S.detection(fr, np.random.default_rng(seed), kp_sigma=0.0, mask_mode="clean",
+                      hidden_p=0.0)
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    return det, depth, lifted, refine_mask(det, depth, lifted), params, T
+
+
+def _keep(lifted: LiftedKeypoints, n: int, rays: bool) -> LiftedKeypoints:
+    """The first n valid keypoints (confident ones first) keep their depth; the other
+    predicted ones keep only their rays when ``rays``."""
+    idx = np.flatnonzero(lifted.valid)
+    idx = idx[np.argsort(-lifted.weight[idx], kind="stable")][:n]
+    valid = np.zeros_like(lifted.valid)
+    valid[idx] = True
+    return LiftedKeypoints(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
+                           np.where(valid, lifted.weight, 0.0),
+                           rays=lifted.rays if rays else None,
+                           presence=lifted.presence if rays else None)
+
+
+def test_lift_keeps_the_ray_of_a_keypoint_without_depth():
+    det, depth, _, _, _, _ = _inputs("oru_box", 0)
+    i = int(np.flatnonzero(det.keypoints[:, 2] > 0.5)[0])
+    x, y = det.keypoints[i, :2]
+    z = depth.depth.copy()
+    z[int(y) - 8: int(y) + 9, int(x) - 8: int(x) + 9] = np.nan  # a hole under keypoint i
+    holed = replace(depth, depth=z)
+    lifted = lift_keypoints(det, holed, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert not lifted.valid[i] and np.isnan(lifted.points_cam[i]).all()
+    expect = keypoint_rays(det.keypoints[:, :2], S.RIG.K_left, S.RIG.dist_left)
+    seen = det.keypoints[:, 2] >= 0.2
+    np.testing.assert_allclose(lifted.rays[seen], expect[seen])
+    assert np.isnan(lifted.rays[~seen]).all()
+    np.testing.assert_allclose(lifted.presence[seen], det.keypoints[seen, 2])
+    # the rays of the keypoints with depth go through their lifted points
+    v = lifted.valid
+    np.testing.assert_allclose(lifted.points_cam[v] / lifted.points_cam[v, 2:3],
+                               lifted.rays[v], atol=1e-12)
+
+
+def test_a_keypoint_outside_the_image_has_no_ray():
+    det, depth, _, _, _, _ = _inputs("oru_box", 0)
+    kp = det.keypoints.copy()
+    kp[0, :2] = (-5.0, 10.0)
+    out = replace(det, keypoints=kp)
+    lifted = lift_keypoints(out, depth, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert np.isnan(lifted.rays[0]).all() and lifted.presence[0] == 0.0
+
+
+def test_a_ray_only_keypoint_counts_across_its_ray_and_not_along_it():
+    det, _, lifted, refined, params, T = _inputs("grapple_fixture", 0)
+    R0, t0 = T[:3, :3], T[:3, 3] + (0.01, -0.01, 0.0)
+    kv = lifted.valid.copy()
+    obs = np.where(kv[:, None], lifted.points_cam, 0.0)
+    w = np.where(kv, 1.0, 0.0)
+    only = np.zeros(len(kv), bool)
+    j = int(np.flatnonzero(kv)[0])
+    only[j] = True
+    fits = []
+    for depth_scale in (1.0, 0.6, 1.7):  # the same ray, other points on it
+        o = obs.copy()
+        o[j] *= depth_scale
+        fits.append(refine_joint("grapple_fixture", R0, t0, params, refined.points_cam, o, kv, w,
+                                 kp_ray_only=only))
+    np.testing.assert_allclose(fits[1].T_cam_obj, fits[0].T_cam_obj, atol=1e-9)
+    np.testing.assert_allclose(fits[2].T_cam_obj, fits[0].T_cam_obj, atol=1e-9)
+    # moved across its ray, the keypoint pulls the fit: it is used
+    o = obs.copy()
+    o[j] += np.cross(o[j], (0.0, 1.0, 0.0)) / np.linalg.norm(o[j]) * 0.05
+    moved = refine_joint("grapple_fixture", R0, t0, params, refined.points_cam, o, kv, w,
+                         kp_ray_only=only)
+    assert np.abs(moved.T_cam_obj - fits[0].T_cam_obj).max() > 1e-4
+
+
+# (class, seed, keypoints with depth): the cloud-only fit without the rays turns these
+# by 90-180 degrees (the cloud alone has several fitting orientations); the keypoints
+# seen in 2-D pick the right one.
+FLIPS = [("grapple_fixture", 0, 0), ("grapple_fixture", 1, 0), ("oru_box", 2, 0),
+         ("oru_box", 2, 1), ("oru_box", 3, 0)]
+
+
+@pytest.mark.parametrize(("cls", "seed", "n"), FLIPS)
+def test_rays_of_keypoints_without_depth_fix_the_cloud_only_fit(cls, seed, n):
+    det, _, lifted, refined, _, T = _inputs(cls, seed)
+    errs = []
+    for rays in (False, True):
+        est = fit_object(det, _keep(lifted, n, rays), refined, EYE, CLOUD)
+        assert not isinstance(est, Skip), est
+        errs.append(S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]))
+        trans = float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
+    assert errs[0] > 45.0, errs  # the case is a real one
+    assert errs[1] < 1.0 and trans < 0.005, (errs, trans)
+    assert est.extra["rays_used"] == int(lifted.valid.sum()) - n
+
+
+def test_rays_are_off_when_asked():
+    det, _, lifted, refined, _, _ = _inputs("oru_box", 2)
+    est = fit_object(det, _keep(lifted, 0, True), refined, EYE,
+                     FitConfig(cloud_only=True, rays=False))
+    assert isinstance(est, Skip) or est.extra["rays_used"] == 0
+
+
+def test_default_cloud_only_classes():
+    det, _, lifted, refined, _, _ = _inputs("fuel_tank", 0)
+    out = fit_object(det, _keep(lifted, 1, True), refined, EYE)
+    assert out == Skip("too few keypoints with depth (1 < 3)", 0)
+    det, _, lifted, refined, _, _ = _inputs("oru_box", 2)
+    est = fit_object(det, _keep(lifted, 1, True), refined, EYE)
+    assert not isinstance(est, Skip) and est.extra["cloud_only"]
+
+
+def test_a_cloud_only_fit_needs_two_keypoints_seen():
+    det, _, lifted, refined, _, _ = _inputs("oru_box", 2)
+    alone = _keep(lifted, 1, False)  # one keypoint with depth, no rays
+    out = fit_object(det, alone, refined, EYE, FitConfig(cloud_only=True), index=3)
+    assert out == Skip("too few keypoints with depth (1 < 3), 1 seen in all (the cloud-only "
+                       "fit needs 2)", 3)
+    est = fit_object(det, _keep(lifted, 1, True), refined, EYE, FitConfig(cloud_only=True))
+    assert not isinstance(est, Skip)
