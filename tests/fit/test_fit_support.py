@@ -132,3 +132,31 @@ def test_ring_points_lie_around_the_mask_and_skip_missing_depth():
     gap = np.hypot(du, dv)
     assert gap.min() > 2 and gap.max() <= 6.5
     assert ring_points(np.zeros((h, w), bool), cloud).shape == (0, 3)
+
+
+def test_the_plane_is_the_same_under_load():
+    """The ring of map92003's handrail in frame 24 holds two planes of about equal
+    support; Open3D's RANSAC with its early stop picked either, depending on thread
+    timing (2 answers in 16 calls while another thread kept the cores busy)."""
+    import threading
+    from pathlib import Path
+
+    from orbitsight.fit.support import SupportConfig, _plane
+
+    q = np.load(Path(__file__).parent / "data" / "support_two_planes.npy").astype(np.float64)
+
+    def burn():
+        x = np.random.default_rng(0).random((1000, 1000))
+        for _ in range(3):
+            x @ x
+
+    answers = set()
+    for i in range(16):
+        t = threading.Thread(target=burn)
+        if i % 2:
+            t.start()
+        n, d, inl = _plane(q, SupportConfig())
+        answers.add((tuple(np.round(n, 9)), round(d, 9), int(inl.sum())))
+        if i % 2:
+            t.join()
+    assert len(answers) == 1, answers

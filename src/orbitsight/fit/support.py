@@ -112,7 +112,10 @@ def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.nda
         return None
     o3d.utility.random.seed(0)  # RANSAC: the same points give the same plane
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
-    model, idx = pcd.segment_plane(cfg.inlier_m, 3, cfg.iterations)
+    # probability 1 turns off the early stop, whose iteration count depends on which
+    # thread finds a good plane first: with it, the seed alone did not make the answer
+    # repeatable under load (map92003 frame 24: two planes in ten calls)
+    model, idx = pcd.segment_plane(cfg.inlier_m, 3, cfg.iterations, probability=1.0)
     if len(idx) < cfg.min_points:
         return None
     n = np.asarray(model[:3], np.float64)

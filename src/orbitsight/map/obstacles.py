@@ -174,7 +174,8 @@ def find_planes(points: np.ndarray, range_m: float,
     for _ in range(cfg.max_planes):
         if len(pcd.points) < max(min_inliers, 3):
             break
-        model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations)
+        # probability 1: no early stop, which depends on thread timing (fit.support)
+        model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations, probability=1.0)
         if len(inl) < min_inliers:
             break
         n = np.asarray(model[:3], np.float64)
