@@ -167,13 +167,15 @@ def _frames_arg(a) -> list[int] | None:
 
 def _run_run(a) -> int:
     from orbitsight.fit import FitConfig
-    from orbitsight.fit.object import CLOUD_ONLY_CLASSES
+    from orbitsight.fit.object import CLOUD_ONLY_CLASSES, CLOUD_ONLY_SENSOR_CLASSES
     from orbitsight.map import MapConfig
     from orbitsight.pipeline import PipelineConfig, run_recording
 
     map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
-    cloud = {"classes": CLOUD_ONLY_CLASSES, "all": True, "off": False}[a.cloud_fit]
-    cfg = PipelineConfig(fit=FitConfig(cloud_only=cloud), map=map_cfg)
+    cloud = {"classes": (CLOUD_ONLY_CLASSES, CLOUD_ONLY_SENSOR_CLASSES), "all": (True, True),
+             "off": (False, False)}[a.cloud_fit]
+    cfg = PipelineConfig(fit=FitConfig(cloud_only=cloud[0], cloud_only_sensor=cloud[1]),
+                         map=map_cfg)
     pairs = [(a.recording, a.out)]
     if not (a.recording / "rig.json").is_file() and any(a.recording.glob("scene_*/rig.json")):
         from orbitsight.eval.report import scene_pairs  # a folder of scenes: one run each
@@ -328,7 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cloud-fit", choices=["classes", "all", "off"], default="classes",
                    help="objects with fewer than 3 keypoints with depth: fit them from "
                    "their point cloud for the classes where that is reliable (default: "
-                   "box, grapple fixture, handrail), for all classes, or skip them")
+                   "box, grapple fixture, handrail, and with sensor depth the antenna "
+                   "dish), for all classes, or skip them")
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
     p.add_argument("--lod", type=int, choices=[0, 1, 2], default=2,
                    help="level of detail of the exported map's models (default 2)")

@@ -88,6 +88,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     timing["depth"] = (t1 - t0) * 1e3
     timing["network"] = (t2 - t1) * 1e3
     T_world_cam = rec.T_world_cam(frame)
+    fit_cfg = cfg.fit.for_depth(depth.source)
     results, objects, skipped, points, per_det, masks = [], [], [], {}, [], []
     for i, det in enumerate(dets):
         ta = t_start = time.perf_counter()
@@ -109,7 +110,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             support = None
             if cfg.fit.support is not None and det.class_name in SUPPORT_PARAM:
                 support = ring_points(det.mask, depth.points_cam, cfg.fit.support)
-            outcome = fit_object(det, lifted, refined, T_world_cam, cfg.fit, index=i,
+            outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
                                  support=support)
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)

@@ -140,3 +140,18 @@ def test_a_cloud_only_fit_needs_two_keypoints_seen():
                        "fit needs 2)", 3)
     est = fit_object(det, _keep(lifted, 1, True), refined, EYE, FitConfig(cloud_only=True))
     assert not isinstance(est, Skip)
+
+
+def test_sensor_depth_adds_the_antenna_dish_which_needs_one_keypoint_seen():
+    det, _, lifted, refined, _, T = _inputs("antenna_dish", 1)
+    one = _keep(lifted, 1, False)
+    assert fit_object(det, one, refined, EYE) == Skip("too few keypoints with depth (1 < 3)", 0)
+    sensor = FitConfig().for_depth("sensor")
+    assert FitConfig().for_depth("stereo") == FitConfig()
+    est = fit_object(det, one, refined, EYE, sensor)
+    assert not isinstance(est, Skip), est
+    rot = S.rotation_error_deg("antenna_dish", est.T_cam_obj[:3, :3], T[:3, :3])
+    assert rot < 3.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01
+    none = _keep(lifted, 0, False)
+    assert fit_object(det, none, refined, EYE, sensor) == Skip(
+        "too few keypoints with depth (0 < 3), 0 seen in all (the cloud-only fit needs 1)", 0)

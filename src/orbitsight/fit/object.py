@@ -38,6 +38,9 @@ from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, Re
 #: errors near 100 degrees), and the antenna dish's cloud fit failed on two of the
 #: map recordings.
 CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail")
+#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face has depth
+#: (map92001d, map92003d: fused dishes within 1-3 mm; with stereo 58-126 mm).
+CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish")
 
 
 @dataclass(frozen=True)
@@ -77,10 +80,14 @@ class FitConfig:
     none.  The default, ``CLOUD_ONLY_CLASSES``, leaves out the classes it places
     badly (docs/fitting.md section 7): a wrong model is worse for a planner than a
     stated skip."""
+    cloud_only_sensor: bool | tuple[str, ...] | None = CLOUD_ONLY_SENSOR_CLASSES
+    """``cloud_only`` with sensor (RGB-D) depth (``for_depth``); None: the same."""
     cloud_min_seen: int = 2
-    """Fewest keypoints seen (with depth, or as rays) for a cloud-only fit: with fewer,
-    a rail's length or a box's far side is a guess (map92002's handrail, seen with no
-    keypoint, was placed 86 degrees off at mid-range sizes)."""
+    """Fewest keypoints seen (with depth, or as rays) for a cloud-only fit, one less for
+    a class with a continuous symmetry (the dish: its rim centre and the cloud fix the
+    axis).  With fewer, a rail's length or a box's far side is a guess (map92002's
+    handrail, seen with no keypoint, was placed 86 degrees off at mid-range sizes;
+    map92003's, seen with one, 22-31 mm off)."""
     cloud_starts: int = 4
     """Cloud-only fit: best-scored PCA hypotheses refined briefly."""
     cloud_start_max_nfev: int = 10
@@ -95,6 +102,12 @@ class FitConfig:
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
+
+    def for_depth(self, source: str) -> FitConfig:
+        """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
+        if source == "sensor" and self.cloud_only_sensor is not None:
+            return replace(self, cloud_only=self.cloud_only_sensor)
+        return self
 
 
 @dataclass(frozen=True)
@@ -291,9 +304,9 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
     seen = n + int(rays[1].sum())
-    if seen < cfg.cloud_min_seen:
-        return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs "
-                    f"{cfg.cloud_min_seen})", index)
+    need = cfg.cloud_min_seen - any(sym.kind == "continuous" for sym in tpl.symmetries)
+    if seen < need:
+        return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
     params = tpl.default_params()
     if n >= 2:
         params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
