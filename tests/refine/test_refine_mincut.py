@@ -101,6 +101,8 @@ def test_stereo_holes_on_lit_faces_keep_their_label_and_the_dark_sky_is_cut(cls)
     # sky is still cut; without the image the band is lost.
     import dataclasses
 
+    from orbitsight.refine.mincut import MinCutConfig
+
     fr, _, _ = S.scene(cls, 0, neighbour=False)
     true = fr.instances_left == 1
     det = S.detection(fr, np.random.default_rng(0), mask_mode="dilate")
@@ -110,13 +112,16 @@ def test_stereo_holes_on_lit_faces_keep_their_label_and_the_dark_sky_is_cut(cls)
     depth = dataclasses.replace(S.depth_frame(np.where(band, 0.0, fr.depth_left)),
                                 source="stereo")
     lifted = lift_keypoints(det, depth)
-    with_image = refine_mask(det, depth, lifted, image=fr.left_rgb)
-    without = refine_mask(det, depth, lifted)
+    cut_only = MinCutConfig(snap="off")  # the cut's rule alone (the snap follows it)
+    with_image = refine_mask(det, depth, lifted, cut_only, image=fr.left_rgb)
+    without = refine_mask(det, depth, lifted, cut_only)
     lit_band = band & (fr.left_rgb.max(axis=2) > 8)
     assert lit_band.sum() > 0.5 * band.sum() and with_image.mask[lit_band].all()
     # the dilation lies on the dark sky: the image keeps none of it
     assert not (with_image.mask & ~without.mask & ~true).any()
     assert S.iou(with_image.mask, true) > 0.95 > S.iou(without.mask, true)
+    snapped = refine_mask(det, depth, lifted, image=fr.left_rgb)
+    assert S.iou(snapped.mask, true) > 0.95
     # sensor depth: a hole is no return, so the image changes nothing
     sensor = S.depth_frame(np.where(band, 0.0, fr.depth_left))
     assert np.array_equal(refine_mask(det, sensor, lifted, image=fr.left_rgb).mask,
@@ -153,3 +158,74 @@ def test_a_keypoint_on_a_part_apart_from_the_body_does_not_cut_the_body(tmp_path
     lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
     assert lifted.valid.sum() == 1
     assert S.iou(refine_mask(det, depth, lifted).mask, det.mask) > 0.95
+
+
+def _square(h=80, w=90, box=(20, 60, 25, 70), level=180.0, noise=0.0, seed=0):
+    grey = np.full((h, w), 20.0, np.float32)
+    y0, y1, x0, x1 = box
+    grey[y0:y1, x0:x1] = level
+    if noise:
+        grey += np.random.default_rng(seed).normal(0, noise, grey.shape).astype(np.float32)
+    true = np.zeros((h, w), bool)
+    true[y0:y1, x0:x1] = True
+    return grey, true
+
+
+@pytest.mark.parametrize("grow", [2, -2, 4])
+def test_snap_moves_a_fattened_or_eroded_outline_onto_the_image_edge(grow):
+    from orbitsight.refine.mincut import MinCutConfig, _snap_to_edges
+
+    grey, true = _square(noise=4.0)
+    y0, y1, x0, x1 = 20 - grow, 60 + grow, 25 - grow, 70 + grow
+    label = np.zeros_like(true)
+    label[y0:y1, x0:x1] = True
+    region = np.ones_like(true)
+    out = _snap_to_edges(label, region, grey, MinCutConfig())
+    assert S.iou(label, true) < 0.93 and S.iou(out, true) > 0.99, (S.iou(label, true),
+                                                                   S.iou(out, true))
+
+
+def test_snap_leaves_labels_beyond_its_band_and_outside_the_region():
+    import cv2
+
+    from orbitsight.refine.mincut import MinCutConfig, _snap_to_edges
+
+    grey, true = _square()
+    label = np.zeros_like(true)
+    label[10:70, 15:80] = True  # 10 px too large: the edge lies beyond the 5-px band
+    region = np.ones_like(true)
+    region[:, :20] = False
+    out = _snap_to_edges(label, region, grey, MinCutConfig())
+    lab8 = label.astype(np.uint8)
+    d = np.where(label, cv2.distanceTransform(lab8, cv2.DIST_L2, 3),
+                 cv2.distanceTransform(1 - lab8, cv2.DIST_L2, 3))
+    far = d > MinCutConfig().snap_band_px + 1
+    assert np.array_equal(out[far & region], label[far & region])
+    assert not out[~region].any()
+    assert S.iou(out, true) < 0.8  # the square's edge was out of reach
+
+
+def test_snap_keeps_a_thin_part():
+    from orbitsight.refine.mincut import MinCutConfig, _snap_to_edges
+
+    grey = np.full((40, 80), 30.0, np.float32)  # no edge at all: only the labels speak
+    label = np.zeros((40, 80), bool)
+    label[18:22, 10:70] = True  # a 4-px bar
+    out = _snap_to_edges(label, np.ones_like(label), grey, MinCutConfig())
+    assert S.iou(out, label) > 0.9
+
+
+def test_snap_runs_with_stereo_depth_only():
+    from dataclasses import replace
+
+    from orbitsight.refine.mincut import MinCutConfig
+
+    fr, _, _ = S.scene("grapple_fixture", 0)
+    det = S.detection(fr, np.random.default_rng(0), mask_mode="dilate")
+    image = fr.left_rgb[..., ::-1]  # BGR, as Recording.left gives it
+    for source in ("stereo", "sensor"):
+        depth = replace(S.depth_frame(fr.depth_left), source=source)
+        lifted = lift_keypoints(det, depth)
+        on = refine_mask(det, depth, lifted, image=image)
+        off = refine_mask(det, depth, lifted, replace(MinCutConfig(), snap="off"), image=image)
+        assert np.array_equal(on.mask, off.mask) == (source == "sensor")

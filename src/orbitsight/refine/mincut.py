@@ -27,6 +27,14 @@ to keep about ``max_nodes`` nodes); every region pixel then takes the label of
 the nearest in depth of the four graph nodes around it.  Pixels without depth
 stay foreground only inside the detector's mask and inside a morphological
 closing of the refined foreground.
+
+With stereo depth the outline is then moved onto the left image's edges
+(``_snap_to_edges``): SGBM's window smears a surface's depth a few pixels past
+its silhouette, so the 3-D cut's outline is fattened there, and a mask shifted or
+eroded by a few pixels cannot be told from that by depth.  A 2-D graph cut over
+a band of ``snap_band_px`` about the outline, with the cut's labels as weak unary
+terms and contrast-sensitive smoothing (as GrabCut's), puts the outline on the
+strongest edge in the band.
 """
 
 from __future__ import annotations
@@ -113,6 +121,29 @@ class MinCutConfig:
     stereo finds no depth on a lit textureless face either, while the black sky
     stays dark.  Sensor depth has no such ambiguity (a hole is no return), so the
     rule does not apply to it.  0: off."""
+    snap: str = "stereo"
+    """Move the cut's outline onto the image's edges by a 2-D graph cut over the window
+    (``_snap_to_edges``): 'stereo' (stereo depth only: its outline is fattened by the
+    matching window), 'always' or 'off'.  Needs the left image."""
+    snap_band_px: float = 7.0
+    """The outline may move by up to this much (px): by half a thin part's half
+    thickness at most, and only within this distance of pixels with depth (where the
+    outline came from the cut); within the band the label's weight ramps from
+    ``snap_floor`` at the outline to 1.  Chosen on the dev seeds 11-13 (stereo, mean IoU
+    change, clean / degraded masks): no snap -0.094 / -0.029; a 4-px band, smoothing 2,
+    without the thin-part and depth limits -0.073 / +0.010; a 6-px band, smoothing 4,
+    with the thin-part limit -0.056 / +0.056, but it pulled the depth-less outlines
+    of dark objects onto their shading; with the depth limit too, -0.052 / +0.036 at
+    (6 px, 4), -0.051 / +0.049 at (7 px, 6), -0.054 / +0.055 at (9 px, 8); the final
+    settings (7 px, 6, floor 0.5, half thickness) -0.050 / +0.051.  With sensor depth
+    it costs (clean -0.011 -> -0.026), hence 'stereo'."""
+    snap_floor: float = 0.5
+    """Weight of the cut's label on its outline.  At 0.2 a 4-px bar without any image
+    edge lost a pixel on each side (its shorter outline paid for the labels); at 0.5
+    it stays; the dev seeds' numbers did not move (-0.051 / +0.056 vs -0.050 / +0.051)."""
+    snap_smooth: float = 6.0
+    """Weight of the contrast-sensitive smoothing between 4-neighbours, relative to a
+    confident label."""
     sparse_density: float = 0.5
     """Where fewer than this fraction of the mask's pixels have depth (textureless
     surfaces give stereo little to match), the mask's pixels without depth keep
@@ -154,8 +185,10 @@ def refine_mask(
     """Min-cut refinement of ``det.mask`` (H, W) on ``depth`` (left camera).
 
     ``image``: the left image (H, W, 3) or (H, W), for stereo depth's lit holes
-    (``MinCutConfig.sky_level``).  Returns the refined (H, W) bool mask and the
-    (N, 3) float64 camera-frame points of its pixels with depth.  An empty mask or
+    (``MinCutConfig.sky_level``, and the outline's snap onto image edges,
+    ``MinCutConfig.snap``).  Returns the refined (H, W) bool mask and the (N, 3)
+    float64 camera-frame points of its pixels with depth that the 3-D cut kept (a
+    pixel the snap adds keeps its 2-D label but lends the fit no point).  An empty mask or
     a region without depth gives an empty RefinedObject (the fitting stage skips it
     with a reason).
     """
@@ -174,12 +207,17 @@ def refine_mask(
     lw = lifted.weight[lifted.valid] if lifted is not None else np.zeros(0)
     if image is not None and image.shape[:2] != (h, w):
         raise ValueError(f"image shape {image.shape[:2]} differs from depth shape {(h, w)}")
-    lit = None
-    if image is not None and cfg.sky_level > 0 and depth.source == "stereo":
+    lit = grey = None
+    if image is not None:
         win_img = image[Y0:Y1, X0:X1]
-        lit = (win_img.max(axis=2) if win_img.ndim == 3 else win_img) > cfg.sky_level
+        if cfg.sky_level > 0 and depth.source == "stereo":
+            lit = (win_img.max(axis=2) if win_img.ndim == 3 else win_img) > cfg.sky_level
+        if cfg.snap == "always" or (cfg.snap == "stereo" and depth.source == "stereo"):
+            grey = (cv2.cvtColor(win_img, cv2.COLOR_BGR2GRAY) if win_img.ndim == 3
+                    else win_img).astype(np.float32)
     win = _refine_window(mask[Y0:Y1, X0:X1], depth.depth[Y0:Y1, X0:X1],
-                         depth.points_cam[Y0:Y1, X0:X1], det.class_name, lp, lw, cfg, lit)
+                         depth.points_cam[Y0:Y1, X0:X1], det.class_name, lp, lw, cfg, lit,
+                         grey)
     if win is None:
         return _empty((h, w))
     refined = np.zeros((h, w), bool)
@@ -187,7 +225,55 @@ def refine_mask(
     return RefinedObject(mask=refined, points_cam=win[1])
 
 
-def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None):
+def _snap_to_edges(label, region, grey, cfg, valid=None):
+    """(h, w) bool: ``label`` relabelled by a 2-D graph cut whose unary terms are the
+    label, weak near its outline and fixed beyond the band (``snap_band_px``), and
+    whose pairwise terms are contrast-sensitive (GrabCut's exp(-beta dI^2)), so the
+    outline moves onto the strongest image edge within the band.  Outside ``region``
+    is background.  Only the band's pixels are graph nodes: a fixed neighbour adds its
+    edge to the node's source (foreground) or sink capacity."""
+    lab8 = label.astype(np.uint8)
+    inside = cv2.distanceTransform(lab8, cv2.DIST_L2, 3)
+    d = np.where(label, inside, cv2.distanceTransform(1 - lab8, cv2.DIST_L2, 3))
+    # a thin part may move by half its half thickness at most
+    band = min(cfg.snap_band_px, float(inside.max()) / 2.0)
+    free = (d <= band) & region
+    if valid is not None:  # only where the cut's outline came from depth
+        free &= cv2.dilate(valid.astype(np.uint8), _disk(int(np.ceil(band)))).astype(bool)
+    if not free.any():
+        return label & region
+    conf = cfg.snap_floor + (1 - cfg.snap_floor) * np.clip((d - 1) / max(band - 1, 1), 0, 1)
+    fixed_fg = label & ~free & region
+    dx = (grey[:, 1:] - grey[:, :-1]) ** 2
+    dy = (grey[1:] - grey[:-1]) ** 2
+    beta = 1.0 / max(float(dx.sum() + dy.sum()) / max(dx.size + dy.size, 1) * 2.0, 1e-6)
+    node = np.full(label.shape, -1, np.int64)
+    node[free] = np.arange(int(free.sum()))
+    src = np.where(label[free], conf[free], 0.0)
+    snk = np.where(label[free], 0.0, conf[free])
+    pairs = []
+    for a, b, fa, fb, d2 in ((node[:, :-1], node[:, 1:], fixed_fg[:, :-1], fixed_fg[:, 1:], dx),
+                             (node[:-1], node[1:], fixed_fg[:-1], fixed_fg[1:], dy)):
+        wgt = cfg.snap_smooth * np.exp(-beta * d2)
+        both = (a >= 0) & (b >= 0)
+        pairs.append((a[both], b[both], wgt[both]))
+        # a free node beside a fixed pixel: the edge becomes a terminal capacity
+        for n_, other_fg, other_free in ((a, fb, b >= 0), (b, fa, a >= 0)):
+            m = (n_ >= 0) & ~other_free
+            np.add.at(src, n_[m & other_fg], wgt[m & other_fg])
+            np.add.at(snk, n_[m & ~other_fg], wgt[m & ~other_fg])
+    g = maxflow.Graph[float](len(src), sum(len(p[0]) for p in pairs))
+    ids = g.add_nodes(len(src))
+    for a, b, wgt in pairs:
+        g.add_edges(ids[a], ids[b], wgt, wgt)
+    g.add_grid_tedges(ids, src, snk)
+    g.maxflow()
+    out = fixed_fg.copy()
+    out[free] = ~g.get_grid_segments(ids)
+    return out
+
+
+def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=None):
     """The min-cut on one window: (refined mask, (N, 3) points) or None if no depth."""
     h, w = mask.shape
     valid = np.isfinite(zimg) & (zimg > 0)
@@ -328,4 +414,8 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None):
                 keep_2d |= interior & fg_valid[iy, ix]
     if lit is not None:
         keep_2d |= hole & lit
-    return fg_valid | keep_2d, points[fg_valid].astype(np.float64)
+    out = fg_valid | keep_2d
+    if grey is not None and out.any():
+        out = _snap_to_edges(out, region, grey, cfg, valid)
+        fg_valid &= out  # a pixel the outline left is not the object's, whatever its depth
+    return out, points[fg_valid].astype(np.float64)
