@@ -155,3 +155,16 @@ def test_sensor_depth_adds_the_antenna_dish_which_needs_one_keypoint_seen():
     none = _keep(lifted, 0, False)
     assert fit_object(det, none, refined, EYE, sensor) == Skip(
         "too few keypoints with depth (0 < 3), 0 seen in all (the cloud-only fit needs 1)", 0)
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_sensor_depth_places_a_fuel_tank_seen_with_two_keypoints(n):
+    det, _, lifted, refined, _, T = _inputs("fuel_tank", 0)
+    assert lifted.valid.sum() == 2  # the other keypoints are hidden
+    keep = _keep(lifted, n, True)
+    assert isinstance(fit_object(det, keep, refined, EYE), Skip)  # stereo: skipped
+    est = fit_object(det, keep, refined, EYE, FitConfig().for_depth("sensor"))
+    assert not isinstance(est, Skip), est
+    assert est.extra["cloud_only"] and est.extra["rays_used"] == 2 - n
+    rot = S.rotation_error_deg("fuel_tank", est.T_cam_obj[:3, :3], T[:3, :3])
+    assert rot < 1.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.003

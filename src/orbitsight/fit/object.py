@@ -38,9 +38,11 @@ from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, Re
 #: errors near 100 degrees), and the antenna dish's cloud fit failed on two of the
 #: map recordings.
 CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail")
-#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face has depth
-#: (map92001d, map92003d: fused dishes within 1-3 mm; with stereo 58-126 mm).
-CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish")
+#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face and the fuel
+#: tank's shell have depth: map92001d, map92003d: fused dishes within 1-3 mm (with
+#: stereo 58-126 mm); map40hd, map92001d, map92002d: tanks seen with 2 keypoints or
+#: more at 1.4-2.3 degrees median, fused within 0.8-4.1 mm.
+CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish", "fuel_tank")
 
 
 @dataclass(frozen=True)
