@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from orbitsight.cli import main
@@ -39,8 +40,8 @@ def test_run_writes_the_map_beside_the_per_frame_files(mapped):
     scene = json.loads((out / "scene.json").read_text())
     assert scene["frame_of_reference"] == "world" and scene["frames_processed"] == 3
     assert scene["lod"] == 1
-    (obj,) = scene["objects"]
-    assert obj["class"] == "handrail" and obj["observations"] == 3
+    assert sorted((o["class"], o["observations"]) for o in scene["objects"]) == [
+        ("fuel_tank", 3), ("handrail", 3)]
     assert len(scene["obstacles"]) >= 1
     ids = [o["id"] for o in scene["objects"] + scene["obstacles"]]
     assert len(ids) == len(set(ids))
@@ -49,20 +50,38 @@ def test_run_writes_the_map_beside_the_per_frame_files(mapped):
 def test_map_evaluation_finds_the_target_and_the_obstacle(mapped):
     rec, out = mapped
     r = evaluate_map(rec, out)
-    assert r["mappable_targets"] == 1 and r["one_to_one"] == 1 and r["duplicates"] == 0
-    (t,) = r["targets"]
-    assert t["trans_m"] < 0.03 and t["rot_deg"] < 3
+    assert r["mappable_targets"] == 2 and r["one_to_one"] == 2 and r["duplicates"] == 0
+    assert sorted(t["class"] for t in r["targets"]) == ["fuel_tank", "handrail"]
+    for t in r["targets"]:
+        assert t["trans_m"] < 0.03 and t["rot_deg"] < 3, t
     assert r["obstacles_found_fraction"] == 1.0 and r["targets_as_obstacles"] == []
-    # both targets are in view in every frame, but stage 4 places only the handrail:
-    # the other one counts as missed, not as out of scope
-    assert r["workspace_targets"] == 2 and r["workspace_one_to_one"] == 1
+    # both targets are in view in every frame; with sensor depth stage 4 places both
+    # (the tank from its cloud and the rays of its keypoints, docs/fitting.md section 7)
+    assert r["workspace_targets"] == 2 and r["workspace_one_to_one"] == 2
     red = r["per_target_reduction"]["trans_m"]
-    assert red == pytest.approx(1 - t["trans_m"] / t["single_trans_m"])
+    assert red == pytest.approx(float(np.median(
+        [1 - t["trans_m"] / t["single_trans_m"] for t in r["targets"]])))
+    text = format_map_report(r)
+    assert "in the workspace mapped to exactly one map object | 2/2 (100 %)" in text
+    assert "placed in ≥ 2 single frames (association alone) | 2/2 (100 %)" in text
+    assert f"translation {100 * red:.0f} %" in text
+    assert "workspace obstacles found | 1/1" in text
+
+
+def test_a_target_stage_4_skips_counts_as_missed_not_as_out_of_scope(mapped, tmp_path):
+    from orbitsight.fit import FitConfig
+
+    rec, _ = mapped
+    off = PipelineConfig(fit=FitConfig(cloud_only=False, cloud_only_sensor=False))
+    out = run_recording(rec, tmp_path / "res", OracleDetector(rec), off, progress=False)
+    r = evaluate_map(rec, out)
+    # without the cloud-only fit only the handrail is placed; the tank, in view in
+    # every frame, is a workspace target the map misses
+    assert [t["class"] for t in r["targets"]] == ["handrail"]
+    assert r["workspace_targets"] == 2 and r["workspace_one_to_one"] == 1
     text = format_map_report(r)
     assert "in the workspace mapped to exactly one map object | 1/2 (50 %)" in text
     assert "placed in ≥ 2 single frames (association alone) | 1/1 (100 %)" in text
-    assert f"translation {100 * red:.0f} %" in text
-    assert "workspace obstacles found | 1/1" in text
 
 
 def test_eval_command_prints_and_writes_the_map_table(mapped, tmp_path, capsys):
