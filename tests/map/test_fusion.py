@@ -177,3 +177,17 @@ def test_one_flipped_frame_does_not_make_a_still_object_move():
         fusion.update(f, [S.estimate("oru_box", Tf)])
     (o,) = fusion.objects()
     assert not o.moving and rotation_error_deg(o.T_world_obj[:3, :3], T[:3, :3]) < 1.0
+
+
+@pytest.mark.parametrize("cls", ["oru_box", "solar_panel", "antenna_dish", "handrail",
+                                 "fuel_tank"])
+def test_align_to_symmetry_takes_a_stack_and_aligns_each_on_its_own(cls):
+    syms = get_template(cls).symmetries
+    Rs = Rotation.random(20, random_state=3).as_matrix()
+    ref = Rotation.random(random_state=4).as_matrix()
+    stacked = align_to_symmetry(Rs, ref, syms)
+    assert stacked.shape == (20, 3, 3)
+    for R, A in zip(Rs, stacked, strict=True):
+        np.testing.assert_allclose(A, align_to_symmetry(R, ref, syms), atol=1e-12)
+        # the aligned rotation is never farther from the reference than the input
+        assert np.trace(ref.T @ A) >= np.trace(ref.T @ R) - 1e-12

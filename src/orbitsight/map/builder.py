@@ -63,10 +63,11 @@ class MapBuilder:
         timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
         t0 = time.perf_counter()
         seen = set(self.fusion.update(frame, estimates))
+        # every track's fused estimate (the filter's work, so fusion's time)
+        known = self.fusion.current() if self.cfg.find_obstacles else []
         t1 = time.perf_counter()
         timing["fusion"] = (t1 - t0) * 1e3
         if self.cfg.find_obstacles:
-            known = self.fusion.current()
             res = residual_obstacles(
                 depth, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and

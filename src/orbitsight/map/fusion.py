@@ -110,30 +110,35 @@ def object_diagonal(class_name: str, params: dict[str, float]) -> float:
 
 
 def align_to_symmetry(R_obs: np.ndarray, R_ref: np.ndarray, symmetries=()) -> np.ndarray:
-    """The symmetry-equivalent of (3, 3) ``R_obs`` nearest ``R_ref`` (geodesic angle).
+    """The symmetry-equivalent of (3, 3) ``R_obs`` nearest ``R_ref`` (geodesic angle);
+    (N, 3, 3) ``R_obs`` gives (N, 3, 3), each aligned on its own.
 
     Discrete pose symmetries S give R_obs @ S; a continuous one about the object
     axis a gives R_obs @ Rot(a, theta) with theta in closed form: it maximises
     trace(R_ref^T R_obs Rot(a, theta)) = c + A sin(theta) - B cos(theta)... (below).
+    Ties go to the first candidate (identity first).
     """
+    R_obs = np.asarray(R_obs, np.float64)
+    Rs = R_obs[None] if R_obs.ndim == 2 else R_obs
     syms = [s for s in (symmetries or ()) if "pose" in s.applies_to]
-    group = symmetry_group(syms)
     cont = [s for s in syms if s.kind == "continuous"]
-    best, best_tr = R_obs, -np.inf
-    for S in group:
-        R = R_obs @ S
+    cands = []
+    for S in symmetry_group(syms):
+        R = Rs @ S
         if cont:
             k = cont[0].axis_vector
             Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
             M = R_ref.T @ R
             # trace(M Rot) = tr(M) + sin(t) tr(M K) + (1 - cos(t)) tr(M K^2)
-            a, b = np.trace(M @ Kx), np.trace(M @ Kx @ Kx)
-            t = np.arctan2(a, -b)
-            R = R @ (np.eye(3) + np.sin(t) * Kx + (1 - np.cos(t)) * Kx @ Kx)
-        tr = float(np.trace(R_ref.T @ R))
-        if tr > best_tr:
-            best, best_tr = R, tr
-    return best
+            a = np.einsum("nij,ji->n", M, Kx)
+            b = np.einsum("nij,ji->n", M, Kx @ Kx)
+            t = np.arctan2(a, -b)[:, None, None]
+            R = R @ (np.eye(3) + np.sin(t) * Kx + (1 - np.cos(t)) * (Kx @ Kx))
+        cands.append(R)
+    C = np.stack(cands)  # (G, N, 3, 3)
+    best = np.argmax(np.einsum("ij,gnij->gn", R_ref, C), axis=0)  # trace(R_ref^T R)
+    out = C[best, np.arange(len(Rs))]
+    return out[0] if R_obs.ndim == 2 else out
 
 
 def robust_mean(values: np.ndarray, weights: np.ndarray, trim: float,
@@ -166,7 +171,7 @@ def mean_rotation(Rs: np.ndarray, weights: np.ndarray, symmetries, cfg: FusionCo
     ok = np.ones(len(Rs), bool)
     aligned = Rs
     for _ in range(iterations):
-        aligned = np.stack([align_to_symmetry(R, ref, symmetries) for R in Rs])
+        aligned = align_to_symmetry(Rs, ref, symmetries)
         ang = np.linalg.norm(Rotation.from_matrix(aligned @ ref.T).as_rotvec(), axis=1)
         mad = 1.4826 * np.median(ang)
         ok = ang <= max(cfg.trim_mads * mad, np.radians(cfg.trim_floor_deg))
@@ -221,9 +226,8 @@ class Track:
         syms = get_template(self.class_name).symmetries
         ref = self.observations[int(np.argmax([o.weight for o in self.observations]))]
         R_ref = ref.T_world_obj[:3, :3]
-        rv = np.stack([Rotation.from_matrix(
-            align_to_symmetry(o.T_world_obj[:3, :3], R_ref, syms) @ R_ref.T).as_rotvec()
-            for o in self.observations])
+        Rs = np.stack([o.T_world_obj[:3, :3] for o in self.observations])
+        rv = Rotation.from_matrix(align_to_symmetry(Rs, R_ref, syms) @ R_ref.T).as_rotvec()
         A = np.stack([np.ones_like(t), t], axis=1)
         moving = False
         coefs = []
