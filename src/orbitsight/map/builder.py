@@ -56,7 +56,8 @@ class MapBuilder:
     def update(self, frame: int, T_world_cam: np.ndarray, depth: DepthFrame,
                target_masks: list[np.ndarray], target_scores: list[float],
                estimates: list[ObjectEstimate]) -> dict[str, float]:
-        """Add one frame; returns its cost in ms: 'fusion', 'obstacles', 'voxel'.
+        """Add one frame; returns its cost in ms: 'fusion' (association, filtering and
+        every track's fused estimate), 'obstacles', 'voxel'.
 
         target_masks / target_scores: every detection's refined (H, W) bool mask
         and score; estimates: the frame's fitted objects (world poses set)."""
