@@ -167,15 +167,13 @@ def _frames_arg(a) -> list[int] | None:
 
 def _run_run(a) -> int:
     from orbitsight.fit import FitConfig
-    from orbitsight.fit.object import CLOUD_ONLY_CLASSES, CLOUD_ONLY_SENSOR_CLASSES
     from orbitsight.map import MapConfig
     from orbitsight.pipeline import PipelineConfig, run_recording
 
     map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
-    cloud = {"classes": (CLOUD_ONLY_CLASSES, CLOUD_ONLY_SENSOR_CLASSES), "all": (True, True),
-             "off": (False, False)}[a.cloud_fit]
-    cfg = PipelineConfig(fit=FitConfig(cloud_only=cloud[0], cloud_only_sensor=cloud[1]),
-                         map=map_cfg)
+    fit = {"classes": FitConfig(), "all": FitConfig(cloud_only=True, cloud_only_sensor=True),
+           "off": FitConfig(cloud_only=False, cloud_only_sensor=False)}[a.cloud_fit]
+    cfg = PipelineConfig(fit=fit, map=map_cfg)
     pairs = [(a.recording, a.out)]
     if not (a.recording / "rig.json").is_file() and any(a.recording.glob("scene_*/rig.json")):
         from orbitsight.eval.report import scene_pairs  # a folder of scenes: one run each

@@ -31,12 +31,11 @@ from orbitsight.fit.size import (
 from orbitsight.fit.support import SupportConfig, onto_support
 from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
 
-#: Classes the cloud-only fit places by default.  Measured on ``make eval``'s
-#: recordings (docs/fitting.md section 7): box, grapple fixture and handrail land
-#: within about 2 degrees and 0.5 % of the distance; the fuel tank's turn about its
-#: axis and the solar panel's side of the hinge are guesses (median rotation
-#: errors near 100 degrees), and the antenna dish's cloud fit failed on two of the
-#: map recordings.
+#: Classes the cloud-only fit places by default with stereo depth.  Measured on
+#: ``make eval``'s and the map recordings (docs/fitting.md section 7): box, grapple
+#: fixture and handrail land within about 2 degrees and 0.5 % of the distance; with
+#: stereo the fuel tank and the antenna dish get wrong clouds, and the solar panel's
+#: side of the hinge is a guess with either depth.
 CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail")
 #: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face and the fuel
 #: tank's shell have depth: map92001d, map92003d: fused dishes within 1-3 mm (with
@@ -160,9 +159,10 @@ def fit_object(
     valid &= weight > 0
     obs = np.where(valid[:, None], obs, 0.0)
     n = int(valid.sum())
-    rays = _rays(lifted, valid, pts, cfg)
+    with_rays = _with_rays(lifted, obs, valid, weight, pts, cfg)
     if n < 2:
-        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n, rays)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
+                           with_rays)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -176,7 +176,8 @@ def fit_object(
         if continuous:  # the roll about the line is the symmetry: one start is enough
             starts = starts[:1]
     elif n < 3:
-        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n, rays)
+        return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
+                           with_rays)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -194,38 +195,31 @@ def fit_object(
         R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
         starts = [(R, t)]
 
-    best = _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg,
-                   rays=rays)
+    obs_r, valid_r, weight_r, only = with_rays
+    best = _refine(tpl, pts, obs_r, valid_r, weight_r, starts, params, order, inliers, cfg,
+                   ray_only=only)
     med = best.median_abs_sdf_m
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
     best, extra = _on_support(tpl, best, support, cfg)
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
-                     rays_used=int(rays[1].sum()), **extra)
+                     rays_used=int(only.sum()), **extra)
 
 
-def _rays(lifted: LiftedKeypoints, valid: np.ndarray, pts: np.ndarray, cfg: FitConfig):
-    """(kp_cam (k, 3), ray_only (k,), weight (k,)) of the keypoints seen in 2-D but
-    without depth (``FitConfig.rays``), each row at the cloud's median depth on its
-    ray (any point of the ray would do); ray_only is all False without rays."""
-    k = len(valid)
-    none = (np.zeros((k, 3)), np.zeros(k, bool), np.zeros(k))
-    if not cfg.rays or lifted.rays is None or lifted.presence is None:
-        return none
-    ray = np.asarray(lifted.rays, np.float64).reshape(k, 3)
-    p = np.asarray(lifted.presence, np.float64).reshape(k)
-    only = ~valid & np.all(np.isfinite(ray), axis=1) & (p >= cfg.ray_min_presence)
+def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig):
+    """(obs, valid, weight, ray_only (k,)) with the keypoints seen in 2-D but without
+    depth added (``FitConfig.rays``), each at the cloud's median depth on its ray (any
+    point of the ray would do); ray_only is all False without such keypoints."""
+    only = np.zeros(len(valid), bool)
+    if cfg.rays and lifted.rays is not None and lifted.presence is not None:
+        ray = np.asarray(lifted.rays, np.float64).reshape(-1, 3)
+        p = np.asarray(lifted.presence, np.float64).reshape(-1)
+        only = ~valid & np.all(np.isfinite(ray), axis=1) & (p >= cfg.ray_min_presence)
     if not only.any():
-        return none
+        return obs, valid, weight, only
     z = float(np.median(pts[:, 2]))
-    return np.where(only[:, None], ray * z, 0.0), only, np.where(only, p, 0.0)
-
-
-def _merge_rays(obs, valid, weight, rays):
-    """obs, valid, weight with the ray-only keypoints added, and the ray-only mask."""
-    r_obs, only, r_w = rays
-    return (np.where(only[:, None], r_obs, obs), valid | only, np.where(only, r_w, weight),
+    return (np.where(only[:, None], ray * z, obs), valid | only, np.where(only, p, weight),
             only)
 
 
@@ -242,14 +236,12 @@ def _on_support(tpl, best, support, cfg: FitConfig):
 
 
 def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: FitConfig,
-            prior_mask=None, rays=None):
+            prior_mask=None, ray_only=None):
     """Joint fits from ``starts`` (the best ``roll_candidates`` by initial cost), the
     cloud-measured sizes again at the best one's pose: the best JointResult.
     ``prior_mask`` (P,) adds parameters tied to their start (cloud-only extents);
-    ``rays`` (from ``_rays``) adds the keypoints seen without depth."""
-    only = None
-    if rays is not None and rays[1].any():
-        obs, valid, weight, only = _merge_rays(obs, valid, weight, rays)
+    ``ray_only`` (k,) marks the keypoints that are rays (``_with_rays``)."""
+    only = ray_only if ray_only is not None and ray_only.any() else None
     results = []
     from_cloud = cloud_param_mask(tpl.name)
     if prior_mask is not None:
@@ -299,13 +291,14 @@ def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> O
 
 
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
-                n: int, rays) -> ObjectEstimate | Skip:
+                n: int, with_rays) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
     each refined briefly (the 0-2 keypoints as constraints), the best refined fully."""
     few = f"too few keypoints with depth ({n} < 3)"
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
-    seen = n + int(rays[1].sum())
+    obs_r, valid_r, weight_r, only = with_rays
+    seen = n + int(only.sum())
     need = cfg.cloud_min_seen - any(sym.kind == "continuous" for sym in tpl.symmetries)
     if seen < need:
         return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
@@ -313,7 +306,6 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if n >= 2:
         params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
-    obs_r, valid_r, weight_r, only = _merge_rays(obs, valid, weight, rays)
     starts = cloud_hypotheses(tpl.name, params, sub, obs_r, valid_r, cfg.joint,
                               keep=max(cfg.cloud_starts, 1), kp_ray_only=only)
     quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
@@ -328,8 +320,8 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     b = min(brief, key=lambda r: r.cost)
     R = b.T_cam_obj[:3, :3]
     p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
-    best = _refine(tpl, pts, obs, valid, weight, [(R, t)], p_ext, np.arange(len(obs)), valid,
-                   cfg, prior_mask=extent_mask(tpl.name), rays=rays)
+    best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
+                   valid_r, cfg, prior_mask=extent_mask(tpl.name), ray_only=only)
     med = best.median_abs_sdf_m
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| {med:.3f} m, "
