@@ -90,3 +90,56 @@ def test_points_on_a_map_target_are_not_an_obstacle():
         om.update(f, [_obs(on_target)])
     assert len(om.obstacles()) == 1
     assert om.obstacles([target]) == []
+
+
+def _sphere_points(depth, idx, which):
+    """World points (camera at the origin) of the pixels that see surface ``which``."""
+    return depth.points_cam[idx == which].astype(np.float64)
+
+
+def test_a_moved_obstacle_leaves_no_trail_and_an_unseen_one_stays():
+    r = S.rays()
+    wall = S.plane_hits(r, [0, 0, -1], [0, 0, 3.0])
+    at_a = S.sphere_hits(r, [-0.3, 0, 1.5], 0.1)
+    at_b = S.sphere_hits(r, [0.3, 0, 1.5], 0.1)
+    om = ObstacleMap()
+    d0, i0 = S.depth_frame(wall, at_a)
+    for f in range(2):
+        om.carve(np.eye(4), S.K, S.DIST, d0.depth)
+        om.update(f, [_obs(_sphere_points(d0, i0, 1))])
+    # frame 2: the ball has moved from A to B; the wall is seen where it was
+    d2, i2 = S.depth_frame(wall, at_b)
+    removed = om.carve(np.eye(4), S.K, S.DIST, d2.depth)
+    om.update(2, [_obs(_sphere_points(d2, i2, 1))])
+    pts = np.vstack([e.points for e in om.entries])
+    assert removed > 0
+    assert np.all(pts[:, 0] > 0.15), "no point of the ball at A is left"
+    # what the camera cannot see through is kept: a hole in the depth at A,
+    # something nearer in front of A, or A outside the image
+    for depth in (np.where(i2 == -1, np.nan, d2.depth) * np.where(at_a < np.inf, np.nan, 1.0),
+                  S.depth_frame(wall, S.sphere_hits(r, [-0.3, 0, 1.0], 0.2))[0].depth):
+        om = ObstacleMap()
+        om.update(0, [_obs(_sphere_points(d0, i0, 1))])
+        assert om.carve(np.eye(4), S.K, S.DIST, depth) == 0
+    om = ObstacleMap()
+    om.update(0, [_obs(_sphere_points(d0, i0, 1))])
+    turned = S.pose([0, 0, 0], [0, np.pi / 2, 0])  # looking along +x, A is behind the camera's view
+    assert om.carve(turned, S.K, S.DIST, S.depth_frame(wall)[0].depth) == 0
+
+
+def test_a_static_obstacle_keeps_its_points_when_seen_again():
+    r = S.rays()
+    wall = S.plane_hits(r, [0, 0, -1], [0, 0, 3.0])
+    ball = S.sphere_hits(r, [0.1, 0.05, 1.5], 0.1)
+    d, i = S.depth_frame(wall, ball)
+    om = ObstacleMap()
+    om.update(0, [_obs(_sphere_points(d, i, 1))])
+    n = len(om.entries[0].points)
+    # the same view, and the view from a camera moved sideways by 5 cm
+    assert om.carve(np.eye(4), S.K, S.DIST, d.depth) == 0
+    T_wc = S.pose([0.05, 0, 0])
+    c = np.linalg.inv(T_wc)[:3, 3]
+    d2, _ = S.depth_frame(S.plane_hits(r, [0, 0, -1], [0, 0, 3.0]),
+                          S.sphere_hits(r, np.array([0.1, 0.05, 1.5]) + c, 0.1))
+    assert om.carve(T_wc, S.K, S.DIST, d2.depth) == 0
+    assert len(om.entries[0].points) == n

@@ -3,6 +3,7 @@ indirect signs (partial and full overlap), target fringes."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import synthetic as S
@@ -130,3 +131,23 @@ def test_bad_inputs_are_named():
 def test_plane_distance():
     p = Plane(np.array([0.0, 0.0, 1.0]), -2.0)
     assert np.allclose(p.distance(np.array([[0, 0, 2.5], [1, 1, 1.0]])), [0.5, 1.0])
+
+
+def test_an_obstacle_beside_a_target_in_the_image_only_is_not_its_fringe():
+    # a confident target patch 1.5 m away and a ball just right of it in the image,
+    # 12-20 cm behind it: within the fringe's depth span, but not touching in 3-D
+    patch = S.plane_hits(R, [0, 0, -1], [0, 0, 1.5])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    patch[(u < 55) | (u > 90) | (np.abs(v - 60) > 25)] = np.inf
+    depth, idx = _frame(patch, S.sphere_hits(R, [0.241, 0.0, 1.70], 0.1))
+    target, ball = idx == 1, idx == 2
+    assert (S.depth_frame(patch)[0].valid & ~target).sum() < 50  # the patch is in front
+    ring = np.zeros_like(ball)
+    ring[:, 1:] |= ball[:, :-1]
+    assert not (ring & target).any() and (np.roll(ball, -4, axis=1) & target).any()  # 1-4 px apart
+    (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
+    clear = ball & ~cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (ob.mask & clear).sum() > 0.8 * clear.sum() and not (ob.mask & target).any()
+    # without the 3-D contact test (any gap allowed) it was taken for the target's fringe
+    loose = ObstacleConfig(fringe_gap_m=10.0)
+    assert _run(depth, masks=[target], scores=[1.0], cfg=loose).obstacles == []

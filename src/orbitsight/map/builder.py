@@ -1,8 +1,9 @@
 """Stage 5: the map built frame by frame from the stages' outputs.
 
 Order within a frame: the frame's object estimates are fused first (so its own
-targets explain their depth), then the residual layer gives obstacle clusters,
-which join the obstacle map, then the depth goes into the voxel map.
+targets explain their depth), then the residual layer gives obstacle clusters;
+the frame's depth carves the obstacle map (points it sees through are gone) and
+the clusters join it; then the depth goes into the voxel map.
 """
 
 from __future__ import annotations
@@ -75,6 +76,8 @@ class MapBuilder:
                  m.observations >= self.cfg.fusion.min_observations],
                 self.planes, self.cfg.obstacles)
             self.planes = res.planes
+            if self.cfg.obstacle_map.carve:
+                self.obstacle_map.carve(T_world_cam, self.K, self.dist, depth.depth)
             self.obstacle_map.update(frame, res.obstacles)
             self.last = res
         t2 = time.perf_counter()

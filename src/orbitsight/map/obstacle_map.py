@@ -2,7 +2,10 @@
 
 An observation joins every map obstacle it overlaps (a share of its points within
 ``merge_m`` of the obstacle's points); joined obstacles merge.  Points are
-voxel-downsampled after each merge.  At output, points within a margin of a map
+voxel-downsampled after each merge.  Before a frame's observations join, the
+frame's depth carves the map: a kept point that the camera now sees through
+(depth well beyond it all around its pixel) is gone, so an obstacle that moves
+leaves no trail, while one out of view or hidden keeps its points.  At output, points within a margin of a map
 target's surface are dropped (a target is never reported as an obstacle), then
 each obstacle gets its oriented box (PCA) and convex hull (Qhull), world frame.
 """
@@ -12,9 +15,11 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.map.obstacles import ObstacleObservation, explained_by_models
 from orbitsight.map.types import MapObject, MapObstacle
 
@@ -37,6 +42,15 @@ class ObstacleMapConfig:
     """Obstacles with fewer points (after removing target surfaces) are dropped."""
     target_margin_m: float = 0.02
     """Obstacle points this close to a map target's surface belong to the target."""
+    carve: bool = True
+    """Remove kept points that a later frame sees through (``ObstacleMap.carve``)."""
+    carve_margin_m: float = 0.05
+    """A point is seen through when the depth around its pixel lies this much ..."""
+    carve_margin_z2: float = 0.01
+    """... plus this times z^2 beyond it (stereo noise grows with the square of the range)."""
+    carve_window_px: int = 2
+    """... everywhere within this many pixels of its pixel, all with depth (so a point
+    at a silhouette, or over a hole in stereo depth, is kept)."""
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.ndarray:
@@ -131,6 +145,41 @@ class ObstacleMap:
         self.cfg = cfg
         self.entries: list[_Entry] = []
         self._ids = ids if ids is not None else itertools.count(1)
+
+    def carve(self, T_world_cam: np.ndarray, K: np.ndarray, dist: np.ndarray,
+              depth: np.ndarray) -> int:
+        """Drop the kept points that this frame's camera sees through; returns how many.
+
+        depth: (H, W) left-camera z, NaN where invalid.  A point is seen through when
+        every pixel within ``carve_window_px`` of its projection has depth, and all of
+        it lies more than the margin beyond the point.  Obstacles left without points
+        leave the map."""
+        if not self.entries:
+            return 0
+        h, w = depth.shape
+        r = self.cfg.carve_window_px
+        # the window's minimum depth; a pixel without depth counts as 0, so any hole in
+        # the window stops the carving there
+        z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+        zmin = cv2.erode(z, np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
+        T_cam_world = invert_transform(T_world_cam)
+        removed = 0
+        for e in list(self.entries):
+            pc = transform_points(T_cam_world, e.points)
+            uv = project(K, dist, pc)
+            ok = np.isfinite(uv).all(axis=1)
+            ok[ok] = ((uv[ok] >= -0.5) & (uv[ok] < np.array([w, h]) - 0.5)).all(axis=1)
+            u, v = np.rint(uv[ok]).astype(np.int64).T
+            margin = self.cfg.carve_margin_m + self.cfg.carve_margin_z2 * pc[ok, 2] ** 2
+            gone = np.zeros(len(pc), bool)
+            gone[ok] = zmin[v, u] > pc[ok, 2] + margin
+            if gone.any():
+                removed += int(gone.sum())
+                e.points = e.points[~gone]
+                if len(e.points) == 0:
+                    self.entries.remove(e)
+        return removed
 
     def update(self, frame: int, observations: list[ObstacleObservation]) -> list[int]:
         """Fuse one frame's obstacle observations; returns the map id each went to."""

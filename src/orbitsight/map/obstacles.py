@@ -81,6 +81,13 @@ class ObstacleConfig:
     fringe_behind_m: float = 0.15
     """A target's fringe may lie this far behind the target's depth where they touch
     (the far side of a round target, past what its mask covers)."""
+    fringe_gap_m: float = 0.03
+    """... and must touch the target in 3-D too: its nearest point within this of the
+    target's points near it, plus the footprint at its depth of the band that keeps it
+    off the target in the image (``target_dilate_px`` + ``stride_px``).  On the ten
+    ``make eval-map`` runs the true fringes came within 2.2 cm plus that band; a tool
+    passing 5-10 cm from a handrail, touching it only in the image, was dropped as
+    the handrail's fringe until this test."""
     hidden_fraction: float = 0.6
     """... at this fraction of its projected surface samples that have depth."""
     hidden_samples: int = 300
@@ -333,19 +340,21 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         return out
 
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
-                          blocked_full, target_masks, target_scores, hidden, T_world_cam, cfg)
+                          blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg)
     return ResidualFrame(residual, background, planes, obstacles, sorted(hidden))
 
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
-              zimg: np.ndarray, cfg: ObstacleConfig) -> int | None:
+              depth: DepthFrame, fx: float, cfg: ObstacleConfig) -> int | None:
     """Index of the confident detection this cluster is a fringe of, if any.
 
     A fringe touches the detection's mask in the image (directly, or through
     pixels in front of the target: a piece of the target seen past an occluder),
-    is smaller than the mask, and its depth lies within the target's depth span
-    where they touch: stereo's spill past a silhouette, or a mask that fell short.
-    An occluder in front, or something behind, is not a fringe."""
+    is smaller than the mask, its depth lies within the target's depth span where
+    they touch, and it touches the target's points in 3-D: stereo's spill past a
+    silhouette, or a mask that fell short.  An occluder in front, something behind,
+    or something beside the target in the image only is not a fringe."""
+    zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     near_full = _dilate(mask, cfg.touch_px)
     for k, m_full in enumerate(target_masks):
@@ -357,6 +366,7 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         win = (slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
                slice(max(cols[0] - pad, 0), cols[-1] + pad + 1))
         m, z, cl, near = m_full[win], zimg[win], mask[win], near_full[win]
+        around = _dilate(cl, 4 * cfg.touch_px)
         finite = np.isfinite(z)
         if (m & finite).any() and not (near & m).any():
             with np.errstate(invalid="ignore"):
@@ -372,19 +382,29 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         # silhouette, so look a little farther in, then anywhere on the target
         r = near & m & finite
         if not r.any():
-            r = _dilate(cl, 4 * cfg.touch_px) & m & finite
+            r = around & m & finite
         if not r.any():
             r = m & finite
         if not r.any():
             return k
         z_lo, z_hi = np.percentile(z[r], [10, 90])
-        if z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
+        if not z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
+            continue
+        # the 3-D contact, with the target's points near the cluster in the image
+        P = depth.points_cam[win]
+        tgt = around & m & finite
+        own = P[cl & finite]
+        if not tgt.any() or not len(own):
+            return k
+        band_m = (cfg.target_dilate_px + cfg.stride_px) * z_cluster / fx
+        gap, _ = cKDTree(P[tgt]).query(own, k=1, distance_upper_bound=cfg.fringe_gap_m + band_m)
+        if np.isfinite(gap).any():
             return k
     return None
 
 
 def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, target_scores,
-              hidden, T_world_cam, cfg) -> list[ObstacleObservation]:
+              hidden, T_world_cam, K, cfg) -> list[ObstacleObservation]:
     import open3d as o3d
 
     h, w = depth.depth.shape
@@ -412,7 +432,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
         z_cl = float(np.median(depth.depth[vs[sel], us[sel]]))
         if not hides and not partial and _fringe_of(
                 mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks, confident,
-                depth.depth, cfg) is not None:
+                depth, float(K[0, 0]), cfg) is not None:
             continue
         sign = "hidden" if hides else "partial" if partial else "residual"
         pts = P_world[sel]
