@@ -356,22 +356,27 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     or something beside the target in the image only is not a fringe."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
-    near_full = _dilate(mask, cfg.touch_px)
+    rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
     for k, m_full in enumerate(target_masks):
         if not confident[k] or n_cluster >= m_full.sum():
             continue
-        # everything below runs on the window around the cluster and the target
-        rows = np.flatnonzero(mask.any(axis=1) | m_full.any(axis=1))
-        cols = np.flatnonzero(mask.any(axis=0) | m_full.any(axis=0))
+        # everything below runs on the window around the cluster and the target (it
+        # holds the whole cluster with a margin of ``pad``, so dilations of the
+        # cluster by less than that are the same as on the whole image)
+        rows = np.flatnonzero(rows_cl | m_full.any(axis=1))
+        cols = np.flatnonzero(cols_cl | m_full.any(axis=0))
         win = (slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
                slice(max(cols[0] - pad, 0), cols[-1] + pad + 1))
-        m, z, cl, near = m_full[win], zimg[win], mask[win], near_full[win]
-        around = _dilate(cl, 4 * cfg.touch_px)
+        m, z, cl = m_full[win], zimg[win], mask[win]
+        near = _dilate(cl, cfg.touch_px)
+        around = None  # the cluster dilated by 4 touch_px, when needed
         finite = np.isfinite(z)
         if (m & finite).any() and not (near & m).any():
             with np.errstate(invalid="ignore"):
                 front = finite & (z < np.percentile(z[m & finite], 10)
                                   - cfg.occlusion_margin_m)
+            if not (near & front).any():
+                continue  # nothing in front of the target next to the cluster
             n, comp = cv2.connectedComponents(front.astype(np.uint8), connectivity=8)
             touching = np.unique(comp[_dilate(m, cfg.touch_px) & front])
             if not touching.size or not (near & np.isin(comp, touching) & front).any():
@@ -382,6 +387,7 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         # silhouette, so look a little farther in, then anywhere on the target
         r = near & m & finite
         if not r.any():
+            around = _dilate(cl, 4 * cfg.touch_px)
             r = around & m & finite
         if not r.any():
             r = m & finite
@@ -392,6 +398,8 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             continue
         # the 3-D contact, with the target's points near the cluster in the image
         P = depth.points_cam[win]
+        if around is None:
+            around = _dilate(cl, 4 * cfg.touch_px)
         tgt = around & m & finite
         own = P[cl & finite]
         if not tgt.any() or not len(own):
