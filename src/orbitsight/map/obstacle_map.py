@@ -5,9 +5,10 @@ An observation joins every map obstacle it overlaps (a share of its points withi
 voxel-downsampled after each merge.  Before a frame's observations join, the
 frame's depth carves the map: a kept point that the camera now sees through
 (depth well beyond it all around its pixel) is gone, so an obstacle that moves
-leaves no trail, while one out of view or hidden keeps its points.  At output, points within a margin of a map
-target's surface are dropped (a target is never reported as an obstacle), then
-each obstacle gets its oriented box (PCA) and convex hull (Qhull), world frame.
+leaves no trail, while one out of view or hidden keeps its points.  At output,
+points within a margin of a map target's surface are dropped (a target is never
+reported as an obstacle), then each obstacle gets its oriented box (PCA) and
+convex hull (Qhull), world frame.
 """
 
 from __future__ import annotations
