@@ -65,3 +65,21 @@ def test_cloud_that_supports_no_fit_is_skipped_with_a_reason():
     assert isinstance(out, Skip) and out.detection_index == 2
     assert out.reason.startswith("too few keypoints with depth (0 < 3) and the cloud-only "
                                  "fit did not converge (median |sdf| "), out.reason
+
+
+@pytest.mark.parametrize(("cls", "seed"), [("grapple_fixture", 1), ("handrail", 0),
+                                           ("solar_panel", 0)])
+def test_cloud_only_fit_does_not_hang_on_the_point_subset(cls, seed):
+    # no keypoint with depth and no rays: the cloud alone decides between near-equal
+    # orientations.  Scored on 200 points, the subset's seed flipped these by 14-180
+    # degrees for 1-3 of 10 seeds; scored on 1000, none.
+    from dataclasses import replace
+
+    det, lifted, refined, _, T = _inputs(cls, seed)
+    errs = []
+    for s in range(10):
+        cfg = replace(CLOUD, joint=replace(CLOUD.joint, seed=s))
+        est = fit_object(det, _keep(lifted, 0), refined, EYE, cfg)
+        assert not isinstance(est, Skip), est
+        errs.append(S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]))
+    assert max(errs) < 10.0, np.round(errs, 1)

@@ -95,15 +95,17 @@ def test_a_ray_only_keypoint_counts_across_its_ray_and_not_along_it():
     assert np.abs(moved.T_cam_obj - fits[0].T_cam_obj).max() > 1e-4
 
 
-# (class, seed, keypoints with depth): the cloud-only fit without the rays turns these
-# by 90-180 degrees (the cloud alone has several fitting orientations); the keypoints
-# seen in 2-D pick the right one.
-FLIPS = [("grapple_fixture", 0, 0), ("grapple_fixture", 1, 0), ("oru_box", 2, 0),
-         ("oru_box", 2, 1), ("oru_box", 3, 0)]
+# (class, seed, keypoints with depth, the error without the rays is over 45 degrees):
+# the cloud-only fit without the rays turned all of these by 90-180 degrees (the cloud
+# alone has several fitting orientations); the keypoints seen in 2-D pick the right
+# one.  Since the starts are scored on 1000 points (``cloud_score_points``), two of
+# them land within 10 degrees even without the rays.
+FLIPS = [("grapple_fixture", 0, 0, True), ("grapple_fixture", 1, 0, False),
+         ("oru_box", 2, 0, True), ("oru_box", 2, 1, False), ("oru_box", 3, 0, True)]
 
 
-@pytest.mark.parametrize(("cls", "seed", "n"), FLIPS)
-def test_rays_of_keypoints_without_depth_fix_the_cloud_only_fit(cls, seed, n):
+@pytest.mark.parametrize(("cls", "seed", "n", "flips"), FLIPS)
+def test_rays_of_keypoints_without_depth_fix_the_cloud_only_fit(cls, seed, n, flips):
     det, _, lifted, refined, _, T = _inputs(cls, seed)
     errs = []
     for rays in (False, True):
@@ -111,7 +113,7 @@ def test_rays_of_keypoints_without_depth_fix_the_cloud_only_fit(cls, seed, n):
         assert not isinstance(est, Skip), est
         errs.append(S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]))
         trans = float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
-    assert errs[0] > 45.0, errs  # the case is a real one
+    assert (errs[0] > 45.0) if flips else (errs[0] < 10.0), errs
     assert errs[1] < 1.0 and trans < 0.005, (errs, trans)
     assert est.extra["rays_used"] == int(lifted.valid.sum()) - n
 

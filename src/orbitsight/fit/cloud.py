@@ -90,24 +90,36 @@ def cloud_hypotheses(
     ctr, nrm, area = _surface(tpl.name, tuple(round(params[n], 4) for n in tpl.param_names))
     _, M = _pca(ctr, area)
     c_cloud, E = _pca(pts)
-    model_kp = tpl.keypoints_at(params)
-    kv = np.flatnonzero(kp_valid)
-    u = kp_cam[kv] / np.linalg.norm(kp_cam[kv], axis=1, keepdims=True) if len(kv) else None
-    ray = (np.zeros(len(kv), bool) if kp_ray_only is None
-           else np.asarray(kp_ray_only, bool)[kv])
     scored = []
     for P in _signed_permutations():
         R = E @ P @ M.T
         t = visible_translation(tpl.name, params, R, c_cloud)
-        cost = robust_cost(tpl.name, R, t, params, pts, cfg)
-        if len(kv):
-            e = model_kp[kv] @ R.T + t - kp_cam[kv]
-            e[ray] -= np.sum(e[ray] * u[ray], axis=1, keepdims=True) * u[ray]
-            d = np.linalg.norm(e, axis=1)
-            cost += kp_weight * float(np.mean(_robust(d, kp_scale_m) ** 2))
+        cost = hypothesis_cost(tpl.name, R, t, params, pts, kp_cam, kp_valid, cfg, kp_scale_m,
+                               kp_weight, kp_ray_only)
         scored.append((cost, R, t))
     scored.sort(key=lambda s: s[0])
     return [(R, t) for _, R, t in scored[:keep]]
+
+
+def hypothesis_cost(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],
+                    points_cam: np.ndarray, kp_cam: np.ndarray, kp_valid: np.ndarray,
+                    cfg: JointConfig, kp_scale_m: float = 0.05, kp_weight: float = 0.2,
+                    kp_ray_only: np.ndarray | None = None) -> float:
+    """Score of one pose: the points' mean soft-L1 signed distance (at most
+    ``cfg.max_points`` of them) plus ``kp_weight`` times the keypoints' mean soft-L1
+    distance (across the ray for those where ``kp_ray_only``)."""
+    cost = robust_cost(class_name, R, t, params, points_cam, cfg)
+    kv = np.flatnonzero(kp_valid)
+    if len(kv):
+        model_kp = get_template(class_name).keypoints_at(params)
+        e = model_kp[kv] @ R.T + t - kp_cam[kv]
+        if kp_ray_only is not None:
+            ray = np.asarray(kp_ray_only, bool)[kv]
+            u = kp_cam[kv][ray] / np.linalg.norm(kp_cam[kv][ray], axis=1, keepdims=True)
+            e[ray] -= np.sum(e[ray] * u, axis=1, keepdims=True) * u
+        d = np.linalg.norm(e, axis=1)
+        cost += kp_weight * float(np.mean(_robust(d, kp_scale_m) ** 2))
+    return cost
 
 
 EXTENT_PARAMS: dict[str, tuple[tuple[str, int], ...]] = {"solar_panel": (("L", 0), ("W", 1))}

@@ -13,7 +13,12 @@ import numpy as np
 
 from orbitsight.catalog import get_template
 from orbitsight.errors import TemplateError
-from orbitsight.fit.cloud import cloud_hypotheses, extent_mask, extents_from_cloud
+from orbitsight.fit.cloud import (
+    cloud_hypotheses,
+    extent_mask,
+    extents_from_cloud,
+    hypothesis_cost,
+)
 from orbitsight.fit.joint import (
     JointConfig,
     finite_rows,
@@ -89,6 +94,9 @@ class FitConfig:
     axis).  With fewer, a rail's length or a box's far side is a guess (map92002's
     handrail, seen with no keypoint, was placed 86 degrees off at mid-range sizes;
     map92003's, seen with one, 22-31 mm off)."""
+    cloud_score_points: int = 1000
+    """Points on which the cloud-only fit scores its starts and picks among the brief
+    fits (a fit itself uses ``joint.max_points``)."""
     cloud_starts: int = 4
     """Cloud-only fit: best-scored PCA hypotheses refined briefly."""
     cloud_start_max_nfev: int = 10
@@ -306,7 +314,10 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if n >= 2:
         params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
-    starts = cloud_hypotheses(tpl.name, params, sub, obs_r, valid_r, cfg.joint,
+    # the starts are scored, and the brief fits chosen, on more points than a fit uses:
+    # with 0-1 keypoints the hypotheses are close, and 200 points decide by chance
+    score = replace(cfg.joint, max_points=cfg.cloud_score_points)
+    starts = cloud_hypotheses(tpl.name, params, pts, obs_r, valid_r, score,
                               keep=max(cfg.cloud_starts, 1), kp_ray_only=only)
     quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
                     coarse_sdf_scales_m=cfg.cloud_coarse_scales_m)
@@ -317,7 +328,9 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         brief.append(refine_joint(tpl.name, R, t, p0, sub, obs_r, valid_r, weight_r,
                                   kp_inlier=valid_r, prior=p0, prior_mask=from_cloud, cfg=quick,
                                   kp_ray_only=only))
-    b = min(brief, key=lambda r: r.cost)
+    b = min(brief, key=lambda r: hypothesis_cost(
+        tpl.name, r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], r.params, pts, obs_r, valid_r, score,
+        kp_ray_only=only))
     R = b.T_cam_obj[:3, :3]
     p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
     best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
