@@ -79,14 +79,17 @@ def cloud_hypotheses(
     kp_scale_m: float = 0.05,
     kp_weight: float = 0.2,
     kp_ray_only: np.ndarray | None = None,
+    score_points: np.ndarray | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Up to ``keep`` poses (R (3, 3), t (3,)) of the template from (N, 3) camera-frame
     points, best first; (k, 3) lifted keypoints where ``kp_valid`` add their distance
     to the score (for those where ``kp_ray_only`` is True: their distance from the
-    ray through kp_cam's row)."""
+    ray through kp_cam's row).  ``score_points``: the points scored, when not all
+    of ``points_cam`` (whose axes and centre place the hypotheses)."""
     cfg = JointConfig() if cfg is None else cfg
     tpl = get_template(class_name)
     pts = np.asarray(points_cam, np.float64)
+    scored_pts = pts if score_points is None else score_points
     ctr, nrm, area = _surface(tpl.name, tuple(round(params[n], 4) for n in tpl.param_names))
     _, M = _pca(ctr, area)
     c_cloud, E = _pca(pts)
@@ -94,8 +97,8 @@ def cloud_hypotheses(
     for P in _signed_permutations():
         R = E @ P @ M.T
         t = visible_translation(tpl.name, params, R, c_cloud)
-        cost = hypothesis_cost(tpl.name, R, t, params, pts, kp_cam, kp_valid, cfg, kp_scale_m,
-                               kp_weight, kp_ray_only)
+        cost = hypothesis_cost(tpl.name, R, t, params, scored_pts, kp_cam, kp_valid, cfg,
+                               kp_scale_m, kp_weight, kp_ray_only)
         scored.append((cost, R, t))
     scored.sort(key=lambda s: s[0])
     return [(R, t) for _, R, t in scored[:keep]]

@@ -317,8 +317,10 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     # the starts are scored, and the brief fits chosen, on more points than a fit uses:
     # with 0-1 keypoints the hypotheses are close, and 200 points decide by chance
     score = replace(cfg.joint, max_points=cfg.cloud_score_points)
+    scored = subsample(pts, score.max_points, score.seed)  # drawn once for every score
     starts = cloud_hypotheses(tpl.name, params, pts, obs_r, valid_r, score,
-                              keep=max(cfg.cloud_starts, 1), kp_ray_only=only)
+                              keep=max(cfg.cloud_starts, 1), kp_ray_only=only,
+                              score_points=scored)
     quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
                     coarse_sdf_scales_m=cfg.cloud_coarse_scales_m)
     from_cloud = cloud_param_mask(tpl.name)
@@ -329,8 +331,8 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
                                   kp_inlier=valid_r, prior=p0, prior_mask=from_cloud, cfg=quick,
                                   kp_ray_only=only))
     b = min(brief, key=lambda r: hypothesis_cost(
-        tpl.name, r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], r.params, pts, obs_r, valid_r, score,
-        kp_ray_only=only))
+        tpl.name, r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], r.params, scored, obs_r, valid_r,
+        score, kp_ray_only=only))
     R = b.T_cam_obj[:3, :3]
     p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
     best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
