@@ -7,6 +7,7 @@ import pytest
 import scenes as S
 
 from orbitsight.fit import FitConfig, Skip, fit_object
+from orbitsight.fit.cloud import hypothesis_cost
 from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.structures import LiftedKeypoints, RefinedObject
 
@@ -40,6 +41,14 @@ CASES = [("oru_box", 0, 2, 0.01), ("oru_box", 0, 0, 0.05), ("grapple_fixture", 0
          ("handrail", 0, 0, 0.02), ("antenna_dish", 1, 0, 0.01), ("solar_panel", 0, 0, 0.03)]
 
 
+# The box of seed 0 turns its connector away from the camera: with no keypoint, the
+# cloud fits the pose and its half turn about z equally well (the two scores are
+# equal to the last bit), so which one the fit returns is decided by rounding and differs between
+# machines (eighth session: 180.0 deg here, under 3 deg on the machine that wrote the
+# test).  Either is right for this input; the test checks that they are indistinguishable.
+HALF_TURN_UNSEEN = {("oru_box", 0, 0)}
+
+
 @pytest.mark.parametrize(("cls", "seed", "n", "tol_m"), CASES)
 def test_cloud_only_fit_on_exact_depth(cls, seed, n, tol_m):
     det, lifted, refined, _, T = _inputs(cls, seed)
@@ -47,6 +56,14 @@ def test_cloud_only_fit_on_exact_depth(cls, seed, n, tol_m):
     assert not isinstance(est, Skip), est
     assert est.extra["cloud_only"] and est.extra["keypoints_used"] == n
     rot = S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3])
+    if (cls, seed, n) in HALF_TURN_UNSEEN:
+        R, t = est.T_cam_obj[:3, :3], est.T_cam_obj[:3, 3]
+        half = R @ np.diag([-1.0, -1.0, 1.0])
+        none = np.zeros(len(lifted.valid), bool)
+        cost = [hypothesis_cost(cls, r, t, est.params, refined.points_cam,
+                                lifted.points_cam, none, CLOUD.joint) for r in (R, half)]
+        assert abs(cost[0] - cost[1]) <= 1e-6 * cost[0], cost
+        rot = min(rot, S.rotation_error_deg(cls, half, T[:3, :3]))
     trans = float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
     assert rot < 3.0 and trans < tol_m, (rot, trans)
 
