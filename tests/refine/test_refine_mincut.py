@@ -160,6 +160,27 @@ def test_a_keypoint_on_a_part_apart_from_the_body_does_not_cut_the_body(tmp_path
     assert S.iou(refine_mask(det, depth, lifted).mask, det.mask) > 0.95
 
 
+
+def test_the_rim_of_a_plate_on_a_receding_surface_keeps_its_label(tmp_path):
+    # Generated scene seed 90021, exact depth: a grapple fixture's base plate lies on a
+    # hull seen at a grazing angle, so over one graph stride the hull's depth changes
+    # more than the plate is thick.  Labelling each pixel by the node nearest in depth
+    # gave the plate's rim to the hull and the hull's edge to the plate (IoU 0.963,
+    # 118 px lost); nearest in 3-D gives 0.978 and 84 px.
+    from orbitsight.detect.oracle import OracleDetector
+    from orbitsight.io.recording import Recording
+    from orbitsight.stereo import depth_for_frame
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    path = generate_recording(tmp_path / "rec", 90021, GenerateOptions(
+        frames=1, seed=90021, depth=True, progress=False))
+    rec = Recording(path)
+    depth = depth_for_frame(rec, 0)
+    det = max((d for d in OracleDetector(path)(0) if d.class_name == "grapple_fixture"),
+              key=lambda d: d.mask.sum())
+    lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
+    assert S.iou(refine_mask(det, depth, lifted).mask, det.mask) > 0.972
+
 def _square(h=80, w=90, box=(20, 60, 25, 70), level=180.0, noise=0.0, seed=0):
     grey = np.full((h, w), 20.0, np.float32)
     y0, y1, x0, x1 = box

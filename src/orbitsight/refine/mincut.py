@@ -24,7 +24,8 @@ centroid, because the seeds are spread over the whole object.
 
 The graph is built on a pixel-stride subsample of the region (the stride grows
 to keep about ``max_nodes`` nodes); every region pixel then takes the label of
-the nearest in depth of the four graph nodes around it.  Pixels without depth
+the nearest in 3-D of the four graph nodes around it (the nearest in depth alone
+mislabels the rim of a thin plate on a receding surface).  Pixels without depth
 stay foreground only inside the detector's mask and inside a morphological
 closing of the refined foreground.
 
@@ -373,22 +374,24 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=N
     g.maxflow()
     fg_node = ~g.get_grid_segments(nodes)  # True = source side
 
-    # label every region pixel by the nearest in depth of the 4 surrounding nodes
-    # (ties: the first of (0, 0), (0, 1), (1, 0), (1, 1))
+    # label every region pixel by the nearest in 3-D of the 4 surrounding nodes with
+    # depth (ties: the first of (0, 0), (0, 1), (1, 0), (1, 1))
     gh, gw = gv.shape
-    node_z = np.where(node_ok, zimg[gv, gu], np.inf).ravel()
+    node_p = np.where(node_ok[..., None], points[gv, gu], np.inf).reshape(-1, 3)
     node_fg = np.zeros(gh * gw, bool)
     node_fg[np.flatnonzero(node_ok)] = fg_node
     ry, rx = np.nonzero(region[y0:y1, x0:x1] & valid[y0:y1, x0:x1])
-    zp = zimg[ry + y0, rx + x0]
+    pp = points[ry + y0, rx + x0].astype(np.float64)
     by, bx = ry // s, rx // s
     by1, bx1 = np.minimum(by + 1, gh - 1) * gw, np.minimum(bx + 1, gw - 1)
     by = by * gw
     cand = np.stack([by + bx, by + bx1, by1 + bx, by1 + bx1], axis=1)
-    dz = np.abs(node_z[cand] - zp[:, None])  # inf where the node has no depth
-    am = np.argmin(dz, axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf where the node has no depth
+        d3 = np.sqrt(((node_p[cand] - pp[:, None, :]) ** 2).sum(axis=2))
+    d3[~np.isfinite(d3)] = np.inf
+    am = np.argmin(d3, axis=1)
     rows = np.arange(len(am))
-    lab = node_fg[cand[rows, am]] & np.isfinite(dz[rows, am])
+    lab = node_fg[cand[rows, am]] & np.isfinite(d3[rows, am])
     ry, rx = ry + y0, rx + x0
     fg_valid = np.zeros((h, w), bool)
     fg_valid[ry[lab], rx[lab]] = True
