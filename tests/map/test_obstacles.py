@@ -151,3 +151,25 @@ def test_an_obstacle_beside_a_target_in_the_image_only_is_not_its_fringe():
     # without the 3-D contact test (any gap allowed) it was taken for the target's fringe
     loose = ObstacleConfig(fringe_gap_m=10.0)
     assert _run(depth, masks=[target], scores=[1.0], cfg=loose).obstacles == []
+
+
+def test_a_piece_cut_off_by_a_nearer_target_joins_its_obstacle():
+    # a bar-shaped target 0.8 m away cuts a ball 1 m away in two; the right piece is
+    # too small to be an obstacle on its own, and it joins the left one
+    u, _ = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
+    bar[(u < 84) | (u > 88)] = np.inf
+    depth, idx = _frame(bar, S.sphere_hits(R, [0.0, 0.0, 1.0], 0.12))
+    target, ball = idx == 1, idx == 2
+    right = ball & (u > 88)
+    alone = _run(depth, masks=[target], scores=[1.0], cfg=ObstacleConfig(min_piece_voxels=20))
+    (ob,) = alone.obstacles
+    assert not (ob.mask & right).any()  # without pieces: dropped as noise
+    (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
+    clear = right & ~cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert clear.sum() > 30  # the piece beyond the target's 4-px band
+    assert (ob.mask & clear).sum() > 0.5 * clear.sum()
+    assert (ob.mask & ~ball).sum() < 0.05 * ball.sum()
+    # a small cluster that no target cuts off is still noise
+    depth, _ = _frame(S.sphere_hits(R, [0.0, 0.0, 1.0], 0.025))
+    assert _run(depth).obstacles == []

@@ -71,7 +71,16 @@ class ObstacleConfig:
     cluster_min_points: int = 6
     """DBSCAN core-point neighbours."""
     min_cluster_voxels: int = 20
-    """Smaller clusters are noise."""
+    """Smaller clusters are noise, unless they are a piece of one cut off by a target:"""
+    min_piece_voxels: int = 5
+    """a smaller cluster of at least this many voxels, and not a target's own fringe,
+    joins an obstacle cluster of the frame when a target in front of both touches both
+    in the image and their median depths differ by at most ``piece_depth_m`` (one
+    object cut in two by a nearer target)."""
+    piece_depth_m: float = 0.2
+    """See ``min_piece_voxels``.  Set on the one case that needed it, map92003d's
+    moving tool behind a handrail, whose two pieces' median depths differ by 14 cm
+    (0.1 joined nothing there); no held-out check (docs/map.md)."""
     low_score: float = 0.9
     """Detections scored below this are partial-overlap candidates."""
     touch_px: int = 6
@@ -428,16 +437,23 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
            if s < cfg.low_score]
     confident = [s >= cfg.low_score for s in target_scores]
     out = []
+    pieces = []  # (points, mask, depth) of clusters too small on their own
     for lab in range(int(labels.max()) + 1 if len(labels) else 0):
-        if (labels == lab).sum() < cfg.min_cluster_voxels:
+        size = int((labels == lab).sum())
+        if size < min(cfg.min_piece_voxels, cfg.min_cluster_voxels):
             continue
         sel = pix_label == lab
         mask = np.zeros((h, w), bool)
         mask[vs[sel], us[sel]] = True
         mask = _upsample(mask, cfg.stride_px) & depth.valid & ~blocked
+        z_cl = float(np.median(depth.depth[vs[sel], us[sel]]))
+        if size < cfg.min_cluster_voxels:
+            if _fringe_of(mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks,
+                          confident, depth, float(K[0, 0]), cfg) is None:
+                pieces.append((P_world[sel], mask, z_cl))  # not a piece of a target itself
+            continue
         hides = tuple(i for i, hm in hidden.items() if (hm & mask).any())
         partial = any((lm & mask).any() for lm in low)
-        z_cl = float(np.median(depth.depth[vs[sel], us[sel]]))
         if not hides and not partial and _fringe_of(
                 mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks, confident,
                 depth, float(K[0, 0]), cfg) is not None:
@@ -453,4 +469,33 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
                 pts = transform_points(T_world_cam, depth.points_cam[ev, eu].astype(np.float64))
             mask = ext
         out.append(ObstacleObservation(pts, mask, sign, hides))
+    return _join_pieces(out, pieces, depth, target_masks, cfg) if pieces and out else out
+
+
+def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
+                 cfg: ObstacleConfig) -> list[ObstacleObservation]:
+    """Each small cluster (``pieces``: points, mask, median depth) joins the obstacle
+    cluster it shares a nearer target with: the target touches both in the image (within
+    the dilation band that keeps clusters off it) and lies in front of both, and their
+    depths agree within ``piece_depth_m``.  Pieces that join nothing are dropped."""
+    reach = cfg.touch_px + cfg.target_dilate_px
+    z_obs = [float(np.nanmedian(depth.depth[o.mask])) for o in obs]
+    near_obs = [_dilate(o.mask, reach) for o in obs]
+    out = list(obs)
+    for pts, mask, z_p in pieces:
+        near_p = _dilate(mask, reach)
+        for m in target_masks:
+            front = near_p & m & np.isfinite(depth.depth)
+            if not front.any() or np.median(depth.depth[front]) > z_p - cfg.occlusion_margin_m:
+                continue  # this target does not touch the piece, or is not in front of it
+            hit = [i for i in range(len(obs))
+                   if abs(z_obs[i] - z_p) <= cfg.piece_depth_m and (near_obs[i] & m).any()
+                   and np.median(depth.depth[near_obs[i] & m & np.isfinite(depth.depth)])
+                   <= z_obs[i] - cfg.occlusion_margin_m]
+            if hit:
+                i = hit[0]
+                o = out[i]
+                out[i] = ObstacleObservation(np.vstack([o.points_world, pts]), o.mask | mask,
+                                             o.sign, o.hides)
+                break
     return out
