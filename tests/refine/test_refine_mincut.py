@@ -181,6 +181,32 @@ def test_the_rim_of_a_plate_on_a_receding_surface_keeps_its_label(tmp_path):
     lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
     assert S.iou(refine_mask(det, depth, lifted).mask, det.mask) > 0.972
 
+
+def test_a_part_cut_off_by_an_occluder_in_front_keeps_its_label(tmp_path):
+    # Generated scene seed 13, stereo depth, clean mask: a handrail crosses in front
+    # of a fuel tank whose one confident keypoint lies above it.  The tank below the
+    # rail is not 3-D connected to the keypoint (the rail's edges have no stereo
+    # depth), so only the part above seeded, and the cut took a third of the tank
+    # (IoU 0.653); seeding a part that something in front cuts off keeps it.
+    from dataclasses import replace
+
+    from orbitsight.detect.oracle import OracleDetector
+    from orbitsight.io.recording import Recording
+    from orbitsight.refine.mincut import MinCutConfig
+    from orbitsight.stereo import depth_for_frame
+    from orbitsight.synth.generate import GenerateOptions, generate_recording
+
+    path = generate_recording(tmp_path / "rec", 13, GenerateOptions(frames=1, seed=13,
+                                                                    progress=False))
+    rec = Recording(path)
+    depth = depth_for_frame(rec, 0)
+    (det,) = [d for d in OracleDetector(path)(0) if d.class_name == "fuel_tank"]
+    lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
+    image = rec.left(0)
+    assert S.iou(refine_mask(det, depth, lifted, image=image).mask, det.mask) > 0.9
+    off = replace(MinCutConfig(), occluded_parts=False)
+    assert S.iou(refine_mask(det, depth, lifted, off, image=image).mask, det.mask) < 0.7
+
 def _square(h=80, w=90, box=(20, 60, 25, 70), level=180.0, noise=0.0, seed=0):
     grey = np.full((h, w), 20.0, np.float32)
     y0, y1, x0, x1 = box

@@ -112,6 +112,18 @@ class MinCutConfig:
     seed_min_weight: float = 0.5
     """Lifted keypoints at least this confident pick the seeded components (hidden
     keypoints, predicted with low p, may sit on the surface in front or behind)."""
+    occluded_parts: bool = True
+    """Also seed the core of a part that is not 3-D connected to the keypoints' part
+    because something in front, outside the mask, cuts it off (a handrail across a
+    tank): the part does not touch the keypoints' part on the node grid, and at least
+    ``occluded_min_front`` grid cells outside the mask next to it are nearer by
+    ``occluded_margin_m`` or, with stereo depth, lit but without depth (stereo loses
+    a thin occluder's depth at its edges).  A bleed onto a surface behind touches the
+    object in the image, and one beyond a gap of black sky has nothing in front."""
+    occluded_margin_m: float = 0.05
+    occluded_min_core: int = 8
+    """Core nodes such a part needs."""
+    occluded_min_front: int = 3
     link_sigmas: float = 3.0
     """Edges shorter than this many sigmas connect the core to the keypoints."""
     fill_px: int = 3
@@ -274,6 +286,37 @@ def _snap_to_edges(label, region, grey, cfg, valid=None):
     return out
 
 
+def _occluded_parts(comp, linked, core_n, node_ok, in_mask, z, lit, cfg) -> np.ndarray:
+    """Nodes of the unlinked components that something in front cuts off from the
+    linked part (``MinCutConfig.occluded_parts``).  comp, linked, core_n, z: per node;
+    node_ok, in_mask, lit (None with sensor depth): on the node grid."""
+    gh, gw = node_ok.shape
+    grid = np.full((gh, gw), -1)
+    grid[node_ok] = comp
+    zgrid = np.full((gh, gw), np.nan)
+    zgrid[node_ok] = z
+    out_mask = ~in_mask  # on the whole grid
+    unseen = ~node_ok & (lit if lit is not None else False)  # lit, no stereo depth
+    lgrid = np.zeros((gh, gw), bool)
+    lgrid[node_ok] = linked
+    out = np.zeros(len(comp), bool)
+    box = np.ones((3, 3), np.uint8)
+    for c in np.unique(comp[~linked & core_n]):
+        members = comp == c
+        if (members & core_n).sum() < cfg.occluded_min_core:
+            continue
+        cg = grid == c
+        ring = cv2.dilate(cg.astype(np.uint8), box).astype(bool) & ~cg
+        if (ring & lgrid).any():
+            continue  # it touches the keypoints' part: a surface behind it, or a bleed
+        zc = float(np.median(z[members]))
+        with np.errstate(invalid="ignore"):
+            front = ring & out_mask & ((zgrid < zc - cfg.occluded_margin_m) | unseen)
+        if front.sum() >= cfg.occluded_min_front:
+            out |= members
+    return out
+
+
 def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=None):
     """The min-cut on one window: (refined mask, (N, 3) points) or None if no depth."""
     h, w = mask.shape
@@ -341,6 +384,12 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=N
             seed = core_n & linked
             if not cfg.seed_linked_only or seed.sum() < cfg.linked_core_min * core_n.sum():
                 seed = core_n.copy()
+            elif cfg.occluded_parts:
+                part = _occluded_parts(comp, linked, core_n, node_ok, mask[gv, gu],
+                                       zimg[nv, nu], None if lit is None else lit[gv, gu],
+                                       cfg)
+                seed |= core_n & part
+                linked |= part
             seed[i_kp] = True
     if not seed.any():
         seed = core_n if core_n.any() else mask[nv, nu]
