@@ -170,6 +170,10 @@ def test_a_piece_cut_off_by_a_nearer_target_joins_its_obstacle():
     assert clear.sum() > 30  # the piece beyond the target's 4-px band
     assert (ob.mask & clear).sum() > 0.5 * clear.sum()
     assert (ob.mask & ~ball).sum() < 0.05 * ball.sum()
+    # nor does it join across a gap wider than piece_gap_m (a large body between)
+    narrow = ObstacleConfig(piece_gap_m=0.01)
+    (ob,) = _run(depth, masks=[target], scores=[1.0], cfg=narrow).obstacles
+    assert not (ob.mask & right).any()
     # a small cluster that no target cuts off is still noise
     depth, _ = _frame(S.sphere_hits(R, [0.0, 0.0, 1.0], 0.025))
     assert _run(depth).obstacles == []

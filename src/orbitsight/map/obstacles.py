@@ -75,12 +75,18 @@ class ObstacleConfig:
     min_piece_voxels: int = 5
     """a smaller cluster of at least this many voxels, and not a target's own fringe,
     joins an obstacle cluster of the frame when a target in front of both touches both
-    in the image and their median depths differ by at most ``piece_depth_m`` (one
-    object cut in two by a nearer target)."""
+    in the image, their median depths differ by at most ``piece_depth_m`` and their
+    gap is at most ``piece_gap_m`` (one object cut in two by a thin nearer target)."""
     piece_depth_m: float = 0.2
     """See ``min_piece_voxels``.  Set on the one case that needed it, map92003d's
     moving tool behind a handrail, whose two pieces' median depths differ by 14 cm
     (0.1 joined nothing there); no held-out check (docs/map.md)."""
+    piece_gap_m: float = 0.15
+    """The largest gap between a piece and the obstacle cluster it joins, in the image
+    at the piece's depth: the target between them is a thin one, a
+    handrail or a cable with the bands about it, not a large body that happens to
+    touch both.  Measured: map92003d's tool pieces 7.6 and 9.8 cm apart; the wrong
+    join it stops (map92002d, a panel piece beside a box) 47 cm."""
     low_score: float = 0.9
     """Detections scored below this are partial-overlap candidates."""
     touch_px: int = 6
@@ -469,27 +475,33 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
                 pts = transform_points(T_world_cam, depth.points_cam[ev, eu].astype(np.float64))
             mask = ext
         out.append(ObstacleObservation(pts, mask, sign, hides))
-    return _join_pieces(out, pieces, depth, target_masks, cfg) if pieces and out else out
+    if not pieces or not out:
+        return out
+    return _join_pieces(out, pieces, depth, target_masks, float(K[0, 0]), cfg)
 
 
 def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
-                 cfg: ObstacleConfig) -> list[ObstacleObservation]:
+                 fx: float, cfg: ObstacleConfig) -> list[ObstacleObservation]:
     """Each small cluster (``pieces``: points, mask, median depth) joins the obstacle
     cluster it shares a nearer target with: the target touches both in the image (within
-    the dilation band that keeps clusters off it) and lies in front of both, and their
-    depths agree within ``piece_depth_m``.  Pieces that join nothing are dropped."""
+    the dilation band that keeps clusters off it) and lies in front of both, their
+    depths agree within ``piece_depth_m``, and the gap between them in the image is at
+    most ``piece_gap_m`` at the piece's depth.  Pieces that join nothing are dropped."""
     reach = cfg.touch_px + cfg.target_dilate_px
     z_obs = [float(np.nanmedian(depth.depth[o.mask])) for o in obs]
     near_obs = [_dilate(o.mask, reach) for o in obs]
+    far = [cv2.distanceTransform((~o.mask).astype(np.uint8), cv2.DIST_L2, 3) for o in obs]
     out = list(obs)
     for pts, mask, z_p in pieces:
         near_p = _dilate(mask, reach)
+        gap_px = cfg.piece_gap_m * fx / z_p
         for m in target_masks:
             front = near_p & m & np.isfinite(depth.depth)
             if not front.any() or np.median(depth.depth[front]) > z_p - cfg.occlusion_margin_m:
                 continue  # this target does not touch the piece, or is not in front of it
             hit = [i for i in range(len(obs))
                    if abs(z_obs[i] - z_p) <= cfg.piece_depth_m and (near_obs[i] & m).any()
+                   and far[i][mask].min() <= gap_px
                    and np.median(depth.depth[near_obs[i] & m & np.isfinite(depth.depth)])
                    <= z_obs[i] - cfg.occlusion_margin_m]
             if hit:
