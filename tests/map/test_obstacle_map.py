@@ -9,6 +9,7 @@ import trimesh
 
 from orbitsight.map.obstacle_map import (
     ObstacleMap,
+    ObstacleMapConfig,
     convex_hull,
     oriented_box,
     voxel_downsample,
@@ -143,3 +144,28 @@ def test_a_static_obstacle_keeps_its_points_when_seen_again():
                           S.sphere_hits(r, np.array([0.1, 0.05, 1.5]) + c, 0.1))
     assert om.carve(T_wc, S.K, S.DIST, d2.depth) == 0
     assert len(om.entries[0].points) == n
+
+
+def test_touching_obstacles_are_reported_as_one_and_apart_ones_are_not():
+    # two halves of one plate, each seen in two frames, never together: an
+    # observation of one shares too few points with the other to join it (20 %)
+    T = S.pose([0, 0, 1.5])
+    plate = _box_points((0.6, 0.4, 0.02), T, n=6000)
+    left, right = plate[plate[:, 0] < 0], plate[plate[:, 0] >= 0.01]
+    om = ObstacleMap()
+    for f, part in enumerate((left, left, right, right)):
+        om.update(f, [_obs(part)])
+    assert len(om.entries) == 2
+    (ob,) = om.obstacles()
+    assert np.allclose(np.sort(ob.size), [0.02, 0.4, 0.6], atol=0.02)
+    assert ob.observations == 4 and ob.id == min(e.id for e in om.entries)
+    # 10 cm apart: two obstacles
+    om = ObstacleMap()
+    for f, part in enumerate((left, left, right + [0.1, 0, 0], right + [0.1, 0, 0])):
+        om.update(f, [_obs(part)])
+    assert len(om.obstacles()) == 2
+    # touching, but with too few points in contact for touch_points
+    om = ObstacleMap(ObstacleMapConfig(touch_points=10**6))
+    for f, part in enumerate((left, left, right, right)):
+        om.update(f, [_obs(part)])
+    assert len(om.obstacles()) == 2

@@ -7,8 +7,9 @@ frame's depth carves the map: a kept point that the camera now sees through
 (depth well beyond it all around its pixel) is gone, so an obstacle that moves
 leaves no trail, while one out of view or hidden keeps its points.  At output,
 points within a margin of a map target's surface are dropped (a target is never
-reported as an obstacle), then each obstacle gets its oriented box (PCA) and
-convex hull (Qhull), world frame.
+reported as an obstacle), obstacles that touch (points within ``merge_m``) are
+reported as one, then each obstacle gets its oriented box (PCA) and convex hull
+(Qhull), world frame.
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ class ObstacleMapConfig:
     """Obstacles seen in fewer frames do not enter the output map."""
     min_points: int = 20
     """Obstacles with fewer points (after removing target surfaces) are dropped."""
+    touch_points: int = 3
+    """At output, map obstacles with at least this many points within ``merge_m`` of
+    each other are one obstacle: pieces of one object that no single frame saw
+    together (a stereo blanket in two parts that never joined: 3 cm apart)."""
     target_margin_m: float = 0.02
     """Obstacle points this close to a map target's surface belong to the target."""
     carve: bool = True
@@ -213,19 +218,54 @@ class ObstacleMap:
         return out
 
     def obstacles(self, targets: list[MapObject] = ()) -> list[MapObstacle]:
-        """The map's obstacles, without points on the ``targets``' surfaces."""
-        out = []
+        """The map's obstacles, without points on the ``targets``' surfaces; touching
+        ones are reported as one (under the smallest id; the map's entries stay apart)."""
+        kept = []
         for e in self.entries:
             if len(e.frames) < self.cfg.min_observations:
                 continue
             pts = e.points
             if targets:
                 pts = pts[~explained_by_models(pts, list(targets), self.cfg.target_margin_m)]
+            if len(pts):
+                kept.append((e, pts))
+        out = []
+        for group in _touching(kept, self.cfg.merge_m, self.cfg.touch_points):
+            entries = [kept[i][0] for i in group]
+            pts = np.vstack([kept[i][1] for i in group])
+            if len(group) > 1:
+                pts = voxel_downsample(pts, self.cfg.voxel_m, self.cfg.max_points)
             if len(pts) < self.cfg.min_points:
                 continue
+            frames = set().union(*(e.frames for e in entries))
             T, size = oriented_box(pts)
             hv, hf = convex_hull(pts)
-            out.append(MapObstacle(id=e.id, points=pts, T_world_box=T, size=size,
-                                   hull_vertices=hv, hull_faces=hf, observations=len(e.frames),
-                                   first_frame=min(e.frames), last_frame=max(e.frames)))
+            out.append(MapObstacle(id=min(e.id for e in entries), points=pts, T_world_box=T,
+                                   size=size, hull_vertices=hv, hull_faces=hf,
+                                   observations=len(frames), first_frame=min(frames),
+                                   last_frame=max(frames)))
         return out
+
+
+def _touching(kept: list, dist_m: float, min_pairs: int) -> list[list[int]]:
+    """Groups (indices into ``kept``, in order) of the obstacles linked by at least
+    ``min_pairs`` points within ``dist_m`` of the other's points."""
+    n = len(kept)
+    parent = list(range(n))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    trees = [cKDTree(p) for _, p in kept]
+    for i in range(n):
+        for j in range(i + 1, n):
+            d, _ = trees[i].query(kept[j][1], k=1, distance_upper_bound=dist_m)
+            if np.isfinite(d).sum() >= min_pairs:
+                parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return sorted(groups.values())
