@@ -443,7 +443,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
            if s < cfg.low_score]
     confident = [s >= cfg.low_score for s in target_scores]
     out = []
-    pieces = []  # (points, mask, depth) of clusters too small on their own
+    pieces = []  # (points, mask, depth, pixels) of clusters too small on their own
     for lab in range(int(labels.max()) + 1 if len(labels) else 0):
         size = int((labels == lab).sum())
         if size < min(cfg.min_piece_voxels, cfg.min_cluster_voxels):
@@ -454,9 +454,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
         mask = _upsample(mask, cfg.stride_px) & depth.valid & ~blocked
         z_cl = float(np.median(depth.depth[vs[sel], us[sel]]))
         if size < cfg.min_cluster_voxels:
-            if _fringe_of(mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks,
-                          confident, depth, float(K[0, 0]), cfg) is None:
-                pieces.append((P_world[sel], mask, z_cl))  # not a piece of a target itself
+            pieces.append((P_world[sel], mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2))
             continue
         hides = tuple(i for i, hm in hidden.items() if (hm & mask).any())
         partial = any((lm & mask).any() for lm in low)
@@ -477,22 +475,23 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
         out.append(ObstacleObservation(pts, mask, sign, hides))
     if not pieces or not out:
         return out
-    return _join_pieces(out, pieces, depth, target_masks, float(K[0, 0]), cfg)
+    return _join_pieces(out, pieces, depth, target_masks, confident, float(K[0, 0]), cfg)
 
 
 def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
-                 fx: float, cfg: ObstacleConfig) -> list[ObstacleObservation]:
-    """Each small cluster (``pieces``: points, mask, median depth) joins the obstacle
-    cluster it shares a nearer target with: the target touches both in the image (within
-    the dilation band that keeps clusters off it) and lies in front of both, their
-    depths agree within ``piece_depth_m``, and the gap between them in the image is at
-    most ``piece_gap_m`` at the piece's depth.  Pieces that join nothing are dropped."""
+                 confident, fx: float, cfg: ObstacleConfig) -> list[ObstacleObservation]:
+    """Each small cluster (``pieces``: points, mask, median depth, pixels) joins the
+    obstacle cluster it shares a nearer target with: the target touches both in the
+    image (within the dilation band that keeps clusters off it) and lies in front of
+    both, their depths agree within ``piece_depth_m``, the gap between them in the image
+    is at most ``piece_gap_m`` at the piece's depth, and the piece is no target's fringe
+    (tested last, as it costs the most).  Pieces that join nothing are dropped."""
     reach = cfg.touch_px + cfg.target_dilate_px
     z_obs = [float(np.nanmedian(depth.depth[o.mask])) for o in obs]
     near_obs = [_dilate(o.mask, reach) for o in obs]
     far = [cv2.distanceTransform((~o.mask).astype(np.uint8), cv2.DIST_L2, 3) for o in obs]
     out = list(obs)
-    for pts, mask, z_p in pieces:
+    for pts, mask, z_p, n_px in pieces:
         near_p = _dilate(mask, reach)
         gap_px = cfg.piece_gap_m * fx / z_p
         for m in target_masks:
@@ -505,6 +504,9 @@ def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, targ
                    and np.median(depth.depth[near_obs[i] & m & np.isfinite(depth.depth)])
                    <= z_obs[i] - cfg.occlusion_margin_m]
             if hit:
+                if _fringe_of(mask, z_p, n_px, target_masks, confident, depth, fx,
+                              cfg) is not None:
+                    break  # a piece of a target itself
                 i = hit[0]
                 o = out[i]
                 out[i] = ObstacleObservation(np.vstack([o.points_world, pts]), o.mask | mask,
