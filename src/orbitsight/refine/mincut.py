@@ -435,9 +435,7 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=N
     by1, bx1 = np.minimum(by + 1, gh - 1) * gw, np.minimum(bx + 1, gw - 1)
     by = by * gw
     cand = np.stack([by + bx, by + bx1, by1 + bx, by1 + bx1], axis=1)
-    with np.errstate(invalid="ignore"):  # inf - inf where the node has no depth
-        d3 = np.sqrt(((node_p[cand] - pp[:, None, :]) ** 2).sum(axis=2))
-    d3[~np.isfinite(d3)] = np.inf
+    d3 = np.sqrt(((node_p[cand] - pp[:, None, :]) ** 2).sum(axis=2))  # inf: no depth
     am = np.argmin(d3, axis=1)
     rows = np.arange(len(am))
     lab = node_fg[cand[rows, am]] & np.isfinite(d3[rows, am])
