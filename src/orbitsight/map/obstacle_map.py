@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from orbitsight.camera import invert_transform, project, transform_points
@@ -251,21 +253,11 @@ def _touching(kept: list, dist_m: float, min_pairs: int) -> list[list[int]]:
     """Groups (indices into ``kept``, in order) of the obstacles linked by at least
     ``min_pairs`` points within ``dist_m`` of the other's points."""
     n = len(kept)
-    parent = list(range(n))
-
-    def root(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
     trees = [cKDTree(p) for _, p in kept]
-    for i in range(n):
-        for j in range(i + 1, n):
-            d, _ = trees[i].query(kept[j][1], k=1, distance_upper_bound=dist_m)
-            if np.isfinite(d).sum() >= min_pairs:
-                parent[root(j)] = root(i)
-    groups: dict[int, list[int]] = {}
-    for i in range(n):
-        groups.setdefault(root(i), []).append(i)
-    return sorted(groups.values())
+    links = [(i, j) for i in range(n) for j in range(i + 1, n)
+             if np.isfinite(trees[i].query(kept[j][1], k=1,
+                                           distance_upper_bound=dist_m)[0]).sum() >= min_pairs]
+    i, j = np.array(links, np.int64).reshape(-1, 2).T
+    _, label = connected_components(coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)),
+                                    directed=False)
+    return [np.flatnonzero(label == c).tolist() for c in np.unique(label)]
