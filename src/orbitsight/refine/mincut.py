@@ -424,24 +424,40 @@ def _refine_window(mask, zimg, points, class_name, lp, lw, cfg, lit=None, grey=N
     fg_node = ~g.get_grid_segments(nodes)  # True = source side
 
     # label every region pixel by the nearest in 3-D of the 4 surrounding nodes with
-    # depth (ties: the first of (0, 0), (0, 1), (1, 0), (1, 1))
+    # depth (ties: the first of (0, 0), (0, 1), (1, 0), (1, 1)).  Where those nodes
+    # agree that is their label; only the pixels of the grid cells that the cut
+    # crosses need the distances
     gh, gw = gv.shape
-    node_p = np.where(node_ok[..., None], points[gv, gu], np.inf).reshape(-1, 3)
-    node_fg = np.zeros(gh * gw, bool)
-    node_fg[np.flatnonzero(node_ok)] = fg_node
-    ry, rx = np.nonzero(region[y0:y1, x0:x1] & valid[y0:y1, x0:x1])
-    pp = points[ry + y0, rx + x0].astype(np.float64)
-    by, bx = ry // s, rx // s
-    by1, bx1 = np.minimum(by + 1, gh - 1) * gw, np.minimum(bx + 1, gw - 1)
-    by = by * gw
-    cand = np.stack([by + bx, by + bx1, by1 + bx, by1 + bx1], axis=1)
-    d3 = np.sqrt(((node_p[cand] - pp[:, None, :]) ** 2).sum(axis=2))  # inf: no depth
-    am = np.argmin(d3, axis=1)
-    rows = np.arange(len(am))
-    lab = node_fg[cand[rows, am]] & np.isfinite(d3[rows, am])
-    ry, rx = ry + y0, rx + x0
+    fg_grid = np.zeros((gh, gw), bool)
+    fg_grid[node_ok] = fg_node
+    offsets = ((0, 0), (0, 1), (1, 0), (1, 1))
+    cell_rows = [np.minimum(np.arange(gh) + dy, gh - 1) for dy in (0, 1)]
+    cell_cols = [np.minimum(np.arange(gw) + dx, gw - 1) for dx in (0, 1)]
+    any_fg = np.zeros((gh, gw), bool)
+    any_bg = np.zeros((gh, gw), bool)
+    for dy, dx in offsets:
+        rr, cc = np.ix_(cell_rows[dy], cell_cols[dx])
+        any_fg |= fg_grid[rr, cc]
+        any_bg |= node_ok[rr, cc] & ~fg_grid[rr, cc]
+    pix_rows, pix_cols = np.ix_(np.arange(y1 - y0) // s, np.arange(x1 - x0) // s)
+    todo = region[y0:y1, x0:x1] & valid[y0:y1, x0:x1]
+    lab = todo & (any_fg & ~any_bg)[pix_rows, pix_cols]
+    ry, rx = np.nonzero(todo & (any_fg & any_bg)[pix_rows, pix_cols])
+    if len(ry):
+        node_p = np.where(node_ok[..., None], points[gv, gu], np.inf)  # inf: no depth
+        pp = points[ry + y0, rx + x0].astype(np.float64)
+        by, bx = ry // s, rx // s
+        best = np.full(len(ry), np.inf)
+        best_fg = np.zeros(len(ry), bool)
+        for dy, dx in offsets:
+            iy, ix = cell_rows[dy][by], cell_cols[dx][bx]
+            d3 = np.sqrt(((node_p[iy, ix] - pp) ** 2).sum(axis=1))
+            nearer = d3 < best
+            best[nearer] = d3[nearer]
+            best_fg[nearer] = fg_grid[iy, ix][nearer]
+        lab[ry, rx] = best_fg
     fg_valid = np.zeros((h, w), bool)
-    fg_valid[ry[lab], rx[lab]] = True
+    fg_valid[y0:y1, x0:x1] = lab
     closed = cv2.morphologyEx(fg_valid.astype(np.uint8), cv2.MORPH_CLOSE,
                               _disk(cfg.fill_px)).astype(bool)
     density = (mask & valid).sum() / max(int(mask.sum()), 1)
