@@ -3,6 +3,8 @@ indirect signs (partial and full overlap), target fringes."""
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -177,3 +179,22 @@ def test_a_piece_cut_off_by_a_nearer_target_joins_its_obstacle():
     # a small cluster that no target cuts off is still noise
     depth, _ = _frame(S.sphere_hits(R, [0.0, 0.0, 1.0], 0.025))
     assert _run(depth).obstacles == []
+
+
+def test_a_target_without_depth_beside_the_obstacle_joins_no_piece_to_it():
+    # the same cut, but the target (a wider mask) has depth only beside the right
+    # piece, none beside the left part: nothing shows it in front of the left part,
+    # so the piece is dropped, and no empty median warns on the way
+    u, _ = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
+    bar[(u < 76) | (u > 88)] = np.inf
+    depth, idx = _frame(bar, S.sphere_hits(R, [0.0, 0.0, 1.0], 0.12))
+    target, ball = idx == 1, idx == 2
+    hole = target & (u < 87)  # e.g. stereo found no match on the bar's left part
+    depth.depth[hole] = np.nan
+    depth.points_cam[hole] = np.nan
+    depth.valid[hole] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
+    assert (ob.mask & ball & (u < 76)).sum() > 100 and not (ob.mask & (u > 88)).any()

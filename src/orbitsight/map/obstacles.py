@@ -490,19 +490,23 @@ def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, targ
     z_obs = [float(np.nanmedian(depth.depth[o.mask])) for o in obs]
     near_obs = [_dilate(o.mask, reach) for o in obs]
     far = [cv2.distanceTransform((~o.mask).astype(np.uint8), cv2.DIST_L2, 3) for o in obs]
+    finite = np.isfinite(depth.depth)
+
+    def front_z(region):  # the target's median depth there; inf where it has none
+        region = region & finite
+        return float(np.median(depth.depth[region])) if region.any() else np.inf
+
     out = list(obs)
     for pts, mask, z_p, n_px in pieces:
         near_p = _dilate(mask, reach)
         gap_px = cfg.piece_gap_m * fx / z_p
         for m in target_masks:
-            front = near_p & m & np.isfinite(depth.depth)
-            if not front.any() or np.median(depth.depth[front]) > z_p - cfg.occlusion_margin_m:
+            if front_z(near_p & m) > z_p - cfg.occlusion_margin_m:
                 continue  # this target does not touch the piece, or is not in front of it
             hit = [i for i in range(len(obs))
-                   if abs(z_obs[i] - z_p) <= cfg.piece_depth_m and (near_obs[i] & m).any()
+                   if abs(z_obs[i] - z_p) <= cfg.piece_depth_m
                    and far[i][mask].min() <= gap_px
-                   and np.median(depth.depth[near_obs[i] & m & np.isfinite(depth.depth)])
-                   <= z_obs[i] - cfg.occlusion_margin_m]
+                   and front_z(near_obs[i] & m) <= z_obs[i] - cfg.occlusion_margin_m]
             if hit:
                 if _fringe_of(mask, z_p, n_px, target_masks, confident, depth, fx,
                               cfg) is not None:
