@@ -155,14 +155,20 @@ def test_an_obstacle_beside_a_target_in_the_image_only_is_not_its_fringe():
     assert _run(depth, masks=[target], scores=[1.0], cfg=loose).obstacles == []
 
 
-def test_a_piece_cut_off_by_a_nearer_target_joins_its_obstacle():
-    # a bar-shaped target 0.8 m away cuts a ball 1 m away in two; the right piece is
-    # too small to be an obstacle on its own, and it joins the left one
+def _ball_cut_by_bar(first_col: int):
+    """A bar-shaped target 0.8 m away, image columns first_col..88, in front of a ball
+    1 m away: (depth, target mask, ball mask, column of every pixel)."""
     u, _ = np.meshgrid(np.arange(S.W), np.arange(S.H))
     bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
-    bar[(u < 84) | (u > 88)] = np.inf
+    bar[(u < first_col) | (u > 88)] = np.inf
     depth, idx = _frame(bar, S.sphere_hits(R, [0.0, 0.0, 1.0], 0.12))
-    target, ball = idx == 1, idx == 2
+    return depth, idx == 1, idx == 2, u
+
+
+def test_a_piece_cut_off_by_a_nearer_target_joins_its_obstacle():
+    # the bar cuts the ball in two; the right piece is too small to be an obstacle on
+    # its own, and it joins the left one
+    depth, target, ball, u = _ball_cut_by_bar(84)
     right = ball & (u > 88)
     alone = _run(depth, masks=[target], scores=[1.0], cfg=ObstacleConfig(min_piece_voxels=20))
     (ob,) = alone.obstacles
@@ -185,15 +191,10 @@ def test_a_target_without_depth_beside_the_obstacle_joins_no_piece_to_it():
     # the same cut, but the target (a wider mask) has depth only beside the right
     # piece, none beside the left part: nothing shows it in front of the left part,
     # so the piece is dropped, and no empty median warns on the way
-    u, _ = np.meshgrid(np.arange(S.W), np.arange(S.H))
-    bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
-    bar[(u < 76) | (u > 88)] = np.inf
-    depth, idx = _frame(bar, S.sphere_hits(R, [0.0, 0.0, 1.0], 0.12))
-    target, ball = idx == 1, idx == 2
+    depth, target, ball, u = _ball_cut_by_bar(76)
     hole = target & (u < 87)  # e.g. stereo found no match on the bar's left part
     depth.depth[hole] = np.nan
     depth.points_cam[hole] = np.nan
-    depth.valid[hole] = False
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
