@@ -193,12 +193,14 @@ def fit_object(
         if hyp is None:
             return Skip("keypoints collinear or no consistent keypoint triplet", index)
         order, inliers = hyp.order, hyp.inliers
-        obs_in = np.zeros_like(obs)
-        obs_in[inliers] = obs[inliers]
-        # sizes again from the inliers only, then the pose at those sizes
-        params, _ = size_from_keypoints(tpl.name, obs_in[np.argsort(order)],
-                                               inliers[np.argsort(order)],
-                                               weight[np.argsort(order)], cfg=cfg.size)
+        if not (np.array_equal(order, np.arange(k)) and np.array_equal(inliers, valid)):
+            # sizes again from the inliers only (not needed when they are the keypoints
+            # the sizes came from, in template order), then the pose at those sizes
+            obs_in = np.zeros_like(obs)
+            obs_in[inliers] = obs[inliers]
+            back = np.argsort(order)
+            params, _ = size_from_keypoints(tpl.name, obs_in[back], inliers[back],
+                                            weight[back], cfg=cfg.size)
         model_kp = tpl.keypoints_at(params)[order]
         R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
         starts = [(R, t)]
