@@ -7,7 +7,7 @@ import pytest
 import scenes as S
 
 from orbitsight.refine import LiftConfig, lift_keypoints
-from orbitsight.structures import Detection
+from orbitsight.structures import DepthFrame, Detection
 
 
 def _clean(cls: str, seed: int):
@@ -82,3 +82,54 @@ def test_nan_keypoint_and_mismatched_mask():
     assert not lifted.valid.any()
     with pytest.raises(ValueError, match="mask shape"):
         lift_keypoints(Detection(6, "handrail", 1.0, det.mask[:10], det.keypoints), depth)
+
+
+def _plane_scene(z_of_uv, mask_of_uv, size=(120, 160)):
+    """A DepthFrame of z = z_of_uv(u, v) through a pinhole (f = 140 px) and a
+    detection whose mask is mask_of_uv(u, v); (depth, K)."""
+    h, w = size
+    K = np.array([[140.0, 0.0, (w - 1) / 2], [0.0, 140.0, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = z_of_uv(u, v)
+    pts = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=2)
+    depth = DepthFrame(depth=z.astype(np.float32), points_cam=pts.astype(np.float32),
+                       source="sensor")
+    return depth, K, mask_of_uv(u, v)
+
+
+def test_a_corner_of_a_steeply_receding_face_gets_the_face_depth():
+    # a face receding 3 cm per pixel (seen at a grazing angle), its keypoint at
+    # u = 80 where the mask, eroded as a network's might be, stops 2 px short
+    depth, K, mask = _plane_scene(lambda u, v: 1.0 + 0.03 * (u - 40.0),
+                                  lambda u, v: (u >= 40) & (u <= 78) & (np.abs(v - 60) <= 20))
+    kp = np.zeros((6, 3))
+    kp[0] = (80.0, 60.0, 1.0)  # f00, a corner of the cell face
+    det = Detection(2, "solar_panel", 1.0, mask, kp)
+    z_true = 1.0 + 0.03 * 40.0
+    plane = lift_keypoints(det, depth, K=K, dist=np.zeros(5))
+    assert plane.valid[0] and abs(plane.points_cam[0, 2] - z_true) < 0.002
+    assert not plane.valid[1:].any()
+    # the median of the nearest front pixels stops where the front band ends
+    nearest = lift_keypoints(det, depth, LiftConfig(surface="nearest"), K=K, dist=np.zeros(5))
+    assert nearest.points_cam[0, 2] < z_true - 0.05
+    # with stereo depth (smeared on such a face) the plane is not used
+    stereo = DepthFrame(depth.depth, depth.points_cam, source="stereo")
+    np.testing.assert_array_equal(lift_keypoints(det, stereo, K=K, dist=np.zeros(5)).points_cam,
+                                  nearest.points_cam)
+    # nor for a keypoint that is not a corner of flat faces (the hinge)
+    hinge = Detection(2, "solar_panel", 1.0, mask, np.roll(kp, 4, axis=0))
+    np.testing.assert_array_equal(lift_keypoints(hinge, depth, K=K, dist=np.zeros(5)).points_cam[4],
+                                  nearest.points_cam[0])
+
+
+def test_a_step_between_two_surfaces_is_not_taken_for_a_plane():
+    # a face at 1.0 m and, left of u = 76, a second surface 4 cm behind it (a
+    # connector against a box): no plane through both, so the nearest front pixels
+    depth, K, mask = _plane_scene(lambda u, v: np.where(u < 76, 1.04, 1.0),
+                                  lambda u, v: (u >= 60) & (u <= 90) & (np.abs(v - 60) <= 20))
+    kp = np.zeros((11, 3))
+    kp[0] = (76.0, 60.0, 1.0)  # c000, a corner
+    det = Detection(1, "oru_box", 1.0, mask, kp)
+    a = lift_keypoints(det, depth, K=K, dist=np.zeros(5))
+    b = lift_keypoints(det, depth, LiftConfig(surface="nearest"), K=K, dist=np.zeros(5))
+    np.testing.assert_array_equal(a.points_cam, b.points_cam)

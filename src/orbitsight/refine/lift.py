@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from orbitsight.camera import normalized_coords
+from orbitsight.catalog import get_template
+from orbitsight.errors import TemplateError
 from orbitsight.structures import DepthFrame, Detection, LiftedKeypoints
 
 
@@ -55,6 +57,24 @@ class LiftConfig:
     nearest: int = 4
     """z is the median of this many front pixels nearest to the keypoint in the image
     (0: the quantile itself)."""
+    surface: str = "plane"
+    """How z is read off the front pixels: 'plane' fits z = a u + b v + c to them (the
+    pixels within ``front_band_m`` of that plane, refitted once) and takes its value
+    at the keypoint, so a corner of a face seen at a grazing angle gets the face's
+    depth there, not the depth of the pixels beside it; 'nearest' is the median of
+    the ``nearest`` front pixels (also the fallback where no plane fits)."""
+    plane_band_m: float = 0.01
+    """Pixels within this of the plane are on it (``surface`` 'plane')."""
+    plane_min_beyond: int = 3
+    """The plane is used only when at least this many of its pixels lie beyond the
+    front band (a face that recedes steeply; 0: always)."""
+    plane_functions: tuple[str, ...] = ("corner",)
+    """Catalog keypoint functions the plane is used for: a corner lies on flat faces
+    (held out: a dish's feed tip and mount went from 6.7 to 7.2 mm median with it)."""
+    plane_with_stereo: bool = False
+    """Use the plane with stereo depth too.  Off: on a steep face stereo smears, and
+    on 16 recordings the plane moved stereo's lifted error by nothing at the median
+    and from 27.6 to 28.6 mm at the 90th percentile (sensor: 30.2 -> 27.3 mm)."""
     ray_fit_radius_px: int = 3
     """Half window for the local affine fit of rays from the organised cloud
     (used only when no intrinsics are given)."""
@@ -125,6 +145,9 @@ def lift_keypoints(
     presence = np.zeros(k)
     r = cfg.radius_px
     z_img = depth.depth
+    on_faces = _plane_keypoints(det.class_name, k, cfg) if (
+        cfg.surface == "plane" and (depth.source == "sensor" or cfg.plane_with_stereo)) else (
+        np.zeros(k, bool))
     for i, (x, y, p) in enumerate(kp):
         if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(p)) or p < cfg.min_presence:
             continue
@@ -144,14 +167,55 @@ def lift_keypoints(
         if len(z) < cfg.min_support:
             continue
         zq = float(np.quantile(z, cfg.depth_quantile))
-        if cfg.nearest > 0:
-            vv, uu = np.nonzero(ok)
-            front = z <= zq + cfg.front_band_m
-            d2 = (uu[front] + u0 - x) ** 2 + (vv[front] + v0 - y) ** 2
-            near = np.argsort(d2)[: cfg.nearest]
+        vv, uu = np.nonzero(ok)
+        du, dv = uu + u0 - x, vv + v0 - y
+        front = z <= zq + cfg.front_band_m
+        zp = _plane_depth(du, dv, z, front, cfg) if on_faces[i] else None
+        if zp is not None:
+            zq = zp
+        elif cfg.nearest > 0:
+            near = np.argsort(du[front] ** 2 + dv[front] ** 2)[: cfg.nearest]
             zq = float(np.median(z[front][near]))
         out[i] = zq * ray
         valid[i] = True
         weight[i] = float(np.clip(p, 0.0, 1.0)) * min(1.0, len(z) / cfg.full_support)
     return LiftedKeypoints(points_cam=out, valid=valid, weight=weight, rays=seen,
                            presence=presence)
+
+
+def _plane_keypoints(class_name: str, k: int, cfg: LiftConfig) -> np.ndarray:
+    """(k,) bool: the keypoints of ``class_name`` whose function is in
+    ``cfg.plane_functions`` (none for a class outside the catalog, or k not its count)."""
+    try:
+        functions = get_template(class_name).keypoint_functions
+    except (TemplateError, KeyError, ValueError):
+        return np.zeros(k, bool)
+    if len(functions) != k:
+        return np.zeros(k, bool)
+    return np.array([f in cfg.plane_functions for f in functions], bool)
+
+
+def _plane_depth(du, dv, z, front, cfg: LiftConfig) -> float | None:
+    """z at the keypoint of the plane z = a du + b dv + c through the window's front
+    pixels (du, dv: offsets from the keypoint), refitted on the pixels within
+    ``plane_band_m`` of it; None when the pixels do not fix a plane (fewer than
+    ``min_support``, or spread under 0.5 px (standard deviation) across their main
+    direction), when they do not lie on one, or when the plane adds fewer than
+    ``min_support`` pixels beyond the front band (a face that does not recede
+    steeply: the nearest pixels are as good, and a corner's faces are not one plane)."""
+    sel = front
+    for _ in range(3):
+        n = int(sel.sum())
+        if n < max(cfg.min_support, 3):
+            return None
+        uv = np.stack([du[sel], dv[sel]], axis=1)
+        if np.linalg.svd(uv - uv.mean(axis=0), compute_uv=False)[1] < 0.5 * np.sqrt(n):
+            return None
+        coef = np.linalg.lstsq(np.c_[uv, np.ones(n)], z[sel], rcond=None)[0]
+        off = du * coef[0] + dv * coef[1] + coef[2] - z
+        sel = np.abs(off) <= cfg.plane_band_m
+    if (sel & ~front).sum() < cfg.plane_min_beyond:
+        return None
+    if np.sqrt(np.mean(off[sel] ** 2)) > 0.5 * cfg.plane_band_m:
+        return None  # a step between two surfaces, not one plane
+    return float(coef[2])
