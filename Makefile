@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench eval eval-map eval-net train clean
+.PHONY: setup demo test lint bench eval eval-map eval-map-heldout eval-net train clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
@@ -43,6 +43,11 @@ eval: $(STAMP)
 # into docs/benchmarks.md; about 15 minutes of the 2-core machine.
 eval-map: $(STAMP)
 	PY=$(PY) OUT=$(OUT) bash scripts/eval_map.sh
+
+# The same on three held-out recordings (seeds 93101-93103, fixed in the ninth
+# session and used for nothing else), blocks map-ho93101 ... ; about 5 minutes.
+eval-map-heldout: $(STAMP)
+	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export

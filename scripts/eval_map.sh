@@ -8,12 +8,26 @@
 #   map92001  seeds 92001-92003, 60 frames (92003: one moving object), chosen in
 #   map92002  the fifth session before any of them was run
 #   map92003
+# SET=heldout runs instead the three recordings fixed in the ninth session for a
+# held-out check (never used to develop anything; blocks map-ho93101 ... into MD):
+#   ho93101   seed 93101, 60 frames, one moving object
+#   ho93102   seed 93102, 60 frames
+#   ho93103   seed 93103, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
+SET=${SET:-dev}
 OUT=${OUT:-out}/eval-map
 MD=${MD:-docs/benchmarks.md}
 mkdir -p "$OUT"
 rm -f "$OUT/blocks.md"
+if [ "$SET" = heldout ]; then
+  RUNS=$'ho93101 93101 60 1\nho93102 93102 60 0\nho93103 93103 60 1'
+elif [ "$SET" = dev ]; then
+  RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
+else
+  echo "SET must be dev or heldout, got '$SET'" >&2
+  exit 2
+fi
 while read -r name seed frames moving; do
   for kind in stereo rgbd; do
     run=$name; extra=""
@@ -24,13 +38,7 @@ while read -r name seed frames moving; do
     $PY -m orbitsight eval "$OUT/$run" "$OUT/${run}_out" --md "$OUT/blocks.md" --label "$run" \
       > "$OUT/${run}_eval.txt"
   done
-done <<'RUNS'
-map60 91001 60 0
-map40h 91005 40 1
-map92001 92001 60 0
-map92002 92002 60 0
-map92003 92003 60 1
-RUNS
+done <<< "$RUNS"
 $PY - "$OUT/blocks.md" "$MD" <<'PYEOF'
 import re
 import sys

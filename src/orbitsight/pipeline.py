@@ -73,6 +73,8 @@ class FrameResult:
     """(H, W) bool final mask of every detection, in detection order."""
     scores: list[float] = field(default_factory=list)
     """Score of every detection, in detection order."""
+    detector_masks: list[np.ndarray] = field(default_factory=list)
+    """(H, W) bool mask of every detection as the detector gave it (before the min-cut)."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -126,7 +128,8 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
         else:
             objects.append(outcome)
     return FrameResult(frame, results, objects, skipped, timing, points, per_det, depth, masks,
-                       [float(d.score) for d in dets])
+                       [float(d.score) for d in dets],
+                       [np.asarray(d.mask, bool) for d in dets])
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
@@ -151,7 +154,8 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
         res = process_frame(rec, f, detector, cfg)
         if builder is not None:
             t0 = time.perf_counter()
-            builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores, res.objects)
+            builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores, res.objects,
+                           res.detector_masks)
             res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
         writer.add_frame(f, rec.time(f), res.detections, [object_record(o) for o in res.objects],
                          res.skipped, res.timing_ms, res.per_detection_ms)

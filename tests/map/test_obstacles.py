@@ -199,3 +199,62 @@ def test_a_target_without_depth_beside_the_obstacle_joins_no_piece_to_it():
         warnings.simplefilter("error")
         (ob,) = _run(depth, masks=[target], scores=[1.0]).obstacles
     assert (ob.mask & ball & (u < 76)).sum() > 100 and not (ob.mask & (u > 88)).any()
+
+
+def _patch_and_ball(dz: float):
+    """A target patch 1.5 m away and, just right of it in the image, a ball dz
+    farther: (depth, the patch's mask, the ball's mask)."""
+    patch = S.plane_hits(R, [0, 0, -1], [0, 0, 1.5])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    patch[(u < 55) | (u > 90) | (np.abs(v - 60) > 25)] = np.inf
+    z = 1.5 + dz
+    depth, idx = _frame(patch, S.sphere_hits(R, [(98 - S.K[0, 2]) / S.K[0, 0] * z, 0.0, z],
+                                             0.08 * z / 1.5))
+    return depth, idx == 1, idx == 2
+
+
+@pytest.mark.parametrize("dz, is_obstacle", [(-0.12, False), (0.4, True)])
+def test_a_part_the_min_cut_left_out_is_the_targets_own_unless_behind(dz, is_obstacle):
+    # a confident target patch and a ball that the detector's mask covers but the
+    # refined mask does not: 12 cm in front of the patch (an antenna's feed on a
+    # stick without depth) it is the target's own part; 40 cm behind it, it is what
+    # a loose mask spilled onto
+    depth, refined, ball = _patch_and_ball(dz)
+    detector = refined | ball
+    assert (_dilate8(refined) & ball).any() and ball.sum() > 100  # they touch in the image
+    # without the detector's mask the ball is an obstacle either way
+    (ob,) = _run(depth, masks=[refined], scores=[1.0]).obstacles
+    assert (ob.mask & ball).sum() > 0.5 * ball.sum()
+    res = residual_obstacles(depth, [refined], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                             detector_masks=[detector])
+    assert bool(res.obstacles) == is_obstacle
+    # a low-score detection's cut parts stay candidates (the partial-overlap sign)
+    low = residual_obstacles(depth, [refined], [0.5], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                             detector_masks=[detector])
+    assert len(low.obstacles) == 1
+
+
+def test_a_placed_targets_cut_part_in_front_is_an_obstacle():
+    # the same ball in front, but the detection got a model this frame: the model
+    # explains the target's parts, and what its cut left out in front is an occluder
+    depth, refined, ball = _patch_and_ball(-0.12)
+    far_box = S.estimate("oru_box", S.pose([0.0, 0.0, 6.0]))  # explains nothing here
+    for estimates, n in (([], 0), ([far_box], 1)):
+        builder = MapBuilder(S.K, S.DIST, MapConfig(voxel_map=False))
+        builder.update(0, np.eye(4), depth, [refined], [1.0], estimates, [refined | ball])
+        assert len(builder.last.obstacles) == n
+
+
+def _dilate8(mask: np.ndarray) -> np.ndarray:
+    return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def test_detector_masks_must_match_the_masks():
+    depth, _ = _frame()
+    m = np.zeros((S.H, S.W), bool)
+    with pytest.raises(ValueError, match="detector masks"):
+        residual_obstacles(depth, [m], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                           detector_masks=[])
+    with pytest.raises(ValueError, match="mask shape"):
+        residual_obstacles(depth, [m], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                           detector_masks=[m[:10]])

@@ -56,12 +56,15 @@ class MapBuilder:
 
     def update(self, frame: int, T_world_cam: np.ndarray, depth: DepthFrame,
                target_masks: list[np.ndarray], target_scores: list[float],
-               estimates: list[ObjectEstimate]) -> dict[str, float]:
+               estimates: list[ObjectEstimate],
+               detector_masks: list[np.ndarray] | None = None) -> dict[str, float]:
         """Add one frame; returns its cost in ms: 'fusion' (association, filtering and
         every track's fused estimate), 'obstacles', 'voxel'.
 
         target_masks / target_scores: every detection's refined (H, W) bool mask
-        and score; estimates: the frame's fitted objects (world poses set)."""
+        and score; estimates: the frame's fitted objects (world poses set);
+        detector_masks: the detections' masks before the min-cut, when known
+        (``ObstacleConfig.own_cut_parts``, for the detections without an estimate)."""
         timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
         t0 = time.perf_counter()
         seen = set(self.fusion.update(frame, estimates))
@@ -70,11 +73,17 @@ class MapBuilder:
         t1 = time.perf_counter()
         timing["fusion"] = (t1 - t0) * 1e3
         if self.cfg.find_obstacles:
+            if detector_masks is not None:
+                # a fitted target's model explains its own parts: a part its min-cut
+                # left out counts as its own only where no model was placed
+                fitted = {e.detection for e in estimates}
+                detector_masks = [m if i in fitted else dm for i, (m, dm) in
+                                  enumerate(zip(target_masks, detector_masks, strict=True))]
             res = residual_obstacles(
                 depth, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and
                  m.observations >= self.cfg.fusion.min_observations],
-                self.planes, self.cfg.obstacles)
+                self.planes, self.cfg.obstacles, detector_masks)
             self.planes = res.planes
             if self.cfg.obstacle_map.carve:
                 self.obstacle_map.carve(T_world_cam, self.K, self.dist, depth.depth)

@@ -96,6 +96,18 @@ class ObstacleConfig:
     fringe_behind_m: float = 0.15
     """A target's fringe may lie this far behind the target's depth where they touch
     (the far side of a round target, past what its mask covers)."""
+    own_cut_parts: bool = True
+    """Pixels of a confident detection's mask that its min-cut left out (with
+    ``residual_obstacles``' ``detector_masks``) are the target's own unless they lie
+    behind it (beyond 95 % of the refined mask's depths plus ``own_behind_m``,
+    where a loose mask spills onto what is behind): a thin part that the cut lost
+    for want of depth (an antenna's feed and mount with stereo) is no obstacle.
+    ``MapBuilder`` passes the detector's mask only for detections the fit did not
+    place: a placed model explains its own parts, and what its cut left out in
+    front of it is an occluder (map92003d's moving tool, where a placed target's
+    loose mask covered it, had been swallowed: 89 -> 63 % of its surface covered)."""
+    own_behind_m: float = 0.05
+    """See ``own_cut_parts``."""
     fringe_gap_m: float = 0.03
     """... and must touch the target in 3-D too: its nearest point within this of the
     target's points near it, plus the footprint at its depth of the band that keeps it
@@ -285,24 +297,40 @@ def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
     return (ref.mask | mask) & ~blocked if ref.mask.any() else mask
 
 
+def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig) -> np.ndarray:
+    """The pixels with depth of ``detector_mask`` that the min-cut's ``mask`` left out
+    and that do not lie behind the refined target (``ObstacleConfig.own_cut_parts``)."""
+    cut = detector_mask & ~mask & valid
+    on = mask & valid
+    if not cut.any() or not on.any():
+        return np.zeros_like(cut)
+    far = float(np.quantile(z[on], 0.95)) + cfg.own_behind_m
+    return cut & (z <= far)
+
+
 def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                        target_scores: list[float], T_world_cam: np.ndarray, K: np.ndarray,
                        dist: np.ndarray, models: list[MapObject],
                        hidden_candidates: list[MapObject] = (),
                        known_planes: list[Plane] = (),
-                       cfg: ObstacleConfig = ObstacleConfig()) -> ResidualFrame:
+                       cfg: ObstacleConfig = ObstacleConfig(),
+                       detector_masks: list[np.ndarray] | None = None) -> ResidualFrame:
     """The residual layer of one frame and its obstacle clusters.
 
     depth: the frame's DepthFrame (left camera); target_masks: (H, W) bool refined
     masks of this frame's detections with their scores; models: known target
     models in the world (map objects, this frame's included) whose surfaces explain
     points; hidden_candidates: those not detected in this frame (full-overlap
-    test); known_planes: background planes found in earlier frames.
+    test); known_planes: background planes found in earlier frames;
+    detector_masks: the detections' masks before the min-cut, in the same order
+    (``ObstacleConfig.own_cut_parts``).
     """
     h, w = depth.depth.shape
     if len(target_masks) != len(target_scores):
         raise ValueError(f"{len(target_masks)} masks but {len(target_scores)} scores")
-    for m in target_masks:
+    if detector_masks is not None and len(detector_masks) != len(target_masks):
+        raise ValueError(f"{len(detector_masks)} detector masks but {len(target_masks)} masks")
+    for m in [*target_masks, *(detector_masks or [])]:
         if m.shape != (h, w):
             raise ValueError(f"target mask shape {m.shape} differs from depth shape {(h, w)}")
     z = depth.depth
@@ -311,6 +339,10 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         valid = np.isfinite(z) & (z >= lo) & (z <= hi)
     grid = np.zeros((h, w), bool)
     grid[::cfg.stride_px, ::cfg.stride_px] = True
+    if detector_masks is not None and cfg.own_cut_parts:
+        target_masks = [m | _own_cut_part(dm, m, z, valid, cfg) if s >= cfg.low_score else m
+                        for m, dm, s in zip(target_masks, detector_masks, target_scores,
+                                            strict=True)]
     targets = np.zeros((h, w), bool)
     for m in target_masks:
         targets |= m
