@@ -332,3 +332,41 @@ def robust_cost(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str,
     x = np.array([params[n] for n in tpl.param_names], np.float64)
     sdf = parametric_sdf(tpl.name, cfg.lod).sdf(x, (pts - t) @ R)
     return float(np.mean(_robust(sdf, cfg.sdf_scale_m) ** 2))
+
+
+def surface_depths(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],
+                   order: np.ndarray, valid: np.ndarray, lod: int = 1,
+                   samples: int = 256) -> np.ndarray:
+    """(k,) how far each valid model keypoint (template keypoint order[i], at pose R, t)
+    lies behind the model's first surface along its own camera ray: its distance
+    from the camera minus the first hit's; 0 where the ray meets no surface before
+    it (a keypoint on the visible surface or the silhouette) and for invalid rows.
+
+    A lifted keypoint's depth is that of the visible surface around it, so a
+    keypoint inside a part (a handrail's bar ends, a box's far corners) is lifted
+    this much in front of where it is (``FitConfig.surface_keypoints``)."""
+    tpl = get_template(class_name)
+    names = tpl.param_names
+    x = np.array([params[n] for n in names], np.float64)
+    kp = keypoints_fast(tpl, x)[np.asarray(order)]
+    out = np.zeros(len(kp))
+    idx = np.flatnonzero(valid)
+    if not len(idx):
+        return out
+    m = kp[idx] @ R.T + t  # camera frame
+    dist = np.linalg.norm(m, axis=1)
+    u = m / dist[:, None]
+    span = float(np.linalg.norm(np.ptp(kp, axis=0))) + 0.05
+    s = np.linspace(0.0, 1.0, samples)
+    ts = np.maximum(dist[:, None] - span * (1.0 - s[None]), 1e-3)  # up to the keypoint
+    q = (ts[..., None] * u[:, None, :] - t) @ R  # object frame
+    sdf = parametric_sdf(tpl.name, lod).sdf(x, q.reshape(-1, 3)).reshape(len(idx), samples)
+    for j in range(len(idx)):
+        inside = np.flatnonzero(sdf[j] <= 0.0)
+        if not len(inside) or inside[0] == 0:
+            continue  # no surface before the keypoint, or the camera is inside
+        i = inside[0]
+        a, b = sdf[j, i - 1], sdf[j, i]
+        hit = ts[j, i - 1] + (ts[j, i] - ts[j, i - 1]) * a / (a - b)
+        out[idx[j]] = max(dist[j] - hit, 0.0)
+    return out

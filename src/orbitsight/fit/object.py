@@ -25,6 +25,7 @@ from orbitsight.fit.joint import (
     refine_joint,
     robust_cost,
     subsample,
+    surface_depths,
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.size import (
@@ -63,6 +64,14 @@ class FitConfig:
     """Fewest refined points with depth for a fit."""
     model_collinear_m: float = 1e-3
     """Template keypoints closer than this to one line fix only an axis."""
+    surface_keypoints: bool = True
+    """Move each lifted keypoint behind the visible surface by as much as the model,
+    at the joint fit's start, puts it behind its first surface along its ray
+    (``fit.joint.surface_depths``): the lift reads the surface, not the keypoint."""
+    surface_max_m: float = 0.03
+    """...for offsets up to this (a keypoint inside a thin part); larger ones are
+    hidden keypoints (one-sided in the joint fit already) or rays that graze a
+    silhouette at a start pose slightly off, where the offset means nothing."""
     roll_candidates: int = 2
     """Axis-only case: rolls (best initial cost first) refined jointly."""
     refit_above: float = 0.02
@@ -264,11 +273,21 @@ def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: F
     first = cfg.joint
     if from_cloud.any() and cfg.cloud_first_max_nfev is not None:
         first = replace(cfg.joint, max_nfev=cfg.cloud_first_max_nfev)
+    def at_surface(R, t, p):  # the keypoints moved behind the surface they were lifted on
+        if not cfg.surface_keypoints:
+            return obs
+        lifted = valid if only is None else valid & ~only
+        off = surface_depths(tpl.name, R, t, p, order, lifted, lod=cfg.joint.lod)
+        off[off > cfg.surface_max_m] = 0.0  # a hidden keypoint, or a ray grazing a silhouette
+        norm = np.linalg.norm(obs, axis=1, keepdims=True)
+        return obs + off[:, None] * np.divide(obs, norm, out=np.zeros_like(obs), where=norm > 0)
+
     for R, t in scored[: max(cfg.roll_candidates, 1)]:
         p_start = size_from_cloud(tpl.name, params, (pts - t) @ R)
-        results.append(refine_joint(tpl.name, R, t, p_start, sub, obs, valid, weight,
-                                    order=order, kp_inlier=inliers, prior=p_start,
-                                    prior_mask=from_cloud, cfg=first, kp_ray_only=only))
+        results.append(refine_joint(tpl.name, R, t, p_start, sub, at_surface(R, t, p_start),
+                                    valid, weight, order=order, kp_inlier=inliers,
+                                    prior=p_start, prior_mask=from_cloud, cfg=first,
+                                    kp_ray_only=only))
     best = min(results, key=lambda r: r.cost)
     R, t = best.T_cam_obj[:3, :3], best.T_cam_obj[:3, 3]
     p_cloud = size_from_cloud(tpl.name, best.params, (pts - t) @ R)
@@ -278,9 +297,9 @@ def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: F
         if changed > cfg.refit_above:
             jcfg = cfg.joint if cfg.refit_max_nfev is None else replace(
                 cfg.joint, max_nfev=cfg.refit_max_nfev)
-            best = refine_joint(tpl.name, R, t, p_cloud, sub, obs, valid, weight, order=order,
-                                kp_inlier=inliers, prior=p_cloud, prior_mask=from_cloud,
-                                cfg=jcfg, kp_ray_only=only)
+            best = refine_joint(tpl.name, R, t, p_cloud, sub, at_surface(R, t, p_cloud), valid,
+                                weight, order=order, kp_inlier=inliers, prior=p_cloud,
+                                prior_mask=from_cloud, cfg=jcfg, kp_ray_only=only)
         else:
             best = replace(best, params=p_cloud)
     return best
