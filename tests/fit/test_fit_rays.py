@@ -149,7 +149,7 @@ def test_sensor_depth_adds_the_antenna_dish_which_needs_one_keypoint_seen():
     one = _keep(lifted, 1, False)
     assert fit_object(det, one, refined, EYE) == Skip("too few keypoints with depth (1 < 3)", 0)
     sensor = FitConfig().for_depth("sensor")
-    assert FitConfig().for_depth("stereo") == FitConfig()
+    assert FitConfig().for_depth("stereo").cloud_only == FitConfig().cloud_only
     est = fit_object(det, one, refined, EYE, sensor)
     assert not isinstance(est, Skip), est
     rot = S.rotation_error_deg("antenna_dish", est.T_cam_obj[:3, :3], T[:3, :3])

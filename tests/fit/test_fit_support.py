@@ -155,8 +155,25 @@ def test_the_plane_is_the_same_under_load():
         t = threading.Thread(target=burn)
         if i % 2:
             t.start()
-        n, d, inl = _plane(q, SupportConfig())
+        n, d, inl = _plane(q, SupportConfig(), SupportConfig().inlier_m)
         answers.add((tuple(np.round(n, 9)), round(d, 9), int(inl.sum())))
         if i % 2:
             t.join()
     assert len(answers) == 1, answers
+
+
+def test_stereo_scatter_on_the_surface_is_allowed_for_with_stereo_depth():
+    # the surface 1.2 m away scattered by 14 mm (as stereo's on a plain hull, measured
+    # on ho93102: under half of the points within 3 cm were within 8 mm): with the
+    # sensor's 8-mm inliers the surface is refused; the stereo configuration allows
+    # for noise growing with z^2
+    from orbitsight.fit.object import FitConfig
+
+    T_true = _pose()
+    T_fit = _shifted(T_true, 0.055 - 0.075)
+    ring = _surface(T_true, noise=0.014)
+    args = ("handrail", T_fit, {"A": 0.5, "S": 0.075}, ring)
+    assert onto_support(*args, FitConfig().for_depth("sensor").support) is None
+    out = onto_support(*args, FitConfig().for_depth("stereo").support)
+    assert out is not None
+    assert out[1]["S"] == pytest.approx(0.055, abs=0.005)

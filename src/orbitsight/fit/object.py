@@ -121,11 +121,19 @@ class FitConfig:
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
 
+    support_stereo_z2: float = 0.004
+    """``SupportConfig.inlier_z2`` with stereo depth: the residual layer's stereo
+    plane noise (docs/map.md).  With 8 mm alone, stereo's scatter on the hull put
+    under half of the points near the plane on it, and the surface was refused."""
+
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
+        cfg = self
         if source == "sensor" and self.cloud_only_sensor is not None:
-            return replace(self, cloud_only=self.cloud_only_sensor)
-        return self
+            cfg = replace(cfg, cloud_only=self.cloud_only_sensor)
+        if source == "stereo" and cfg.support is not None:
+            cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2))
+        return cfg
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,11 @@ class SupportConfig:
     margin_m: float = 0.01
     """Slack of the surface's distance beyond what the catalog range allows, metres."""
     inlier_m: float = 0.008
-    """Largest distance of a point from the plane to count as on it, metres."""
+    """Largest distance of a point from the plane to count as on it, metres ..."""
+    inlier_z2: float = 0.0
+    """... plus this times the squared median depth of the ring's points (1/m): depth
+    noise that grows with z^2, as stereo's does (``FitConfig.for_depth`` sets
+    ``FitConfig.support_stereo_z2`` for stereo depth)."""
     iterations: int = 100
     """RANSAC draws of three points (a fixed seed: the same input, the same answer)."""
     min_points: int = 30
@@ -103,9 +107,11 @@ def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = S
     return p[::step]
 
 
-def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.ndarray] | None:
+def _plane(q: np.ndarray, cfg: SupportConfig, inlier_m: float
+           ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """(unit normal, offset d with n . p = d, inlier mask) of the dominant plane of the
-    (N, 3) points (Open3D's RANSAC ``segment_plane``, seeded), or None."""
+    (N, 3) points (Open3D's RANSAC ``segment_plane``, seeded, inliers within
+    ``inlier_m``), or None."""
     import open3d as o3d
 
     if len(q) < max(cfg.min_points, 3):
@@ -115,7 +121,7 @@ def _plane(q: np.ndarray, cfg: SupportConfig) -> tuple[np.ndarray, float, np.nda
     # probability 1 turns off the early stop, whose iteration count depends on which
     # thread finds a good plane first: with it, the seed alone did not make the answer
     # repeatable under load (map92003 frame 24: two planes in ten calls)
-    model, idx = pcd.segment_plane(cfg.inlier_m, 3, cfg.iterations, probability=1.0)
+    model, idx = pcd.segment_plane(inlier_m, 3, cfg.iterations, probability=1.0)
     if len(idx) < cfg.min_points:
         return None
     n = np.asarray(model[:3], np.float64)
@@ -138,7 +144,9 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
     h = params[spec.param]
     axis_z = h + spec.axis_offset_m
-    q = (np.asarray(support, np.float64) - t) @ R  # object frame
+    support = np.asarray(support, np.float64)
+    inlier_m = cfg.inlier_m + cfg.inlier_z2 * float(np.median(support[:, 2])) ** 2
+    q = (support - t) @ R  # object frame
     # within reach of the bar's axis: out to the surface for the largest S, across it
     radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
     near = lo + spec.axis_offset_m - cfg.margin_m
@@ -148,7 +156,7 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     if sel.sum() < cfg.min_points:
         return None
     q = q[sel]
-    found = _plane(q, cfg)
+    found = _plane(q, cfg, inlier_m)
     if found is None:
         return None
     n, d, inl = found
