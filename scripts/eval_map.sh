@@ -9,10 +9,16 @@
 #   map92002  the fifth session before any of them was run
 #   map92003
 # SET=heldout runs instead the three recordings fixed in the ninth session for a
-# held-out check (never used to develop anything; blocks map-ho93101 ... into MD):
+# held-out check (blocks map-ho93101 ... into MD); the ninth session then found and
+# fixed three faults on them, so they are held out for its starting code only:
 #   ho93101   seed 93101, 60 frames, one moving object
 #   ho93102   seed 93102, 60 frames
 #   ho93103   seed 93103, 60 frames, one moving object
+# SET=fresh: three more, fixed at the end of the ninth session and run once on its
+# final code (blocks map-fr93201 ...); develop nothing on them:
+#   fr93201   seed 93201, 60 frames, one moving object
+#   fr93202   seed 93202, 60 frames
+#   fr93203   seed 93203, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -22,10 +28,12 @@ mkdir -p "$OUT"
 rm -f "$OUT/blocks.md"
 if [ "$SET" = heldout ]; then
   RUNS=$'ho93101 93101 60 1\nho93102 93102 60 0\nho93103 93103 60 1'
+elif [ "$SET" = fresh ]; then
+  RUNS=$'fr93201 93201 60 1\nfr93202 93202 60 0\nfr93203 93203 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev or heldout, got '$SET'" >&2
+  echo "SET must be dev, heldout or fresh, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
