@@ -19,9 +19,10 @@ T_WORLD_CAM = np.array([[0.0, -1.0, 0.0, 0.5], [1.0, 0.0, 0.0, -0.2], [0.0, 0.0,
 
 # measured misses, one per (class, seed, parameter): the check stays, the case is xfail
 KNOWN = {
-    ("solar_panel", 0): "measured: T (thickness, 2-5 cm) off by 16.2 %; pose and L, W within "
+    ("solar_panel", 0): "measured: T (thickness, 2-5 cm) off by 15.3 %; pose and L, W within "
                         "target. T is the face-to-hinge offset, seen over a few pixels",
-    ("solar_panel", 1): "measured: T off by 14.7 % (T = 0.02-0.05 m: 1 px at 1.8 m is 3 mm)",
+    ("solar_panel", 1): "measured: T off by 24.9 % (14.3 before the keypoint correction behind "
+                        "the surface; T = 0.02-0.05 m: 1 px at 1.8 m is 3 mm)",
     ("handrail", 1): "measured: S (standoff height) off by 7.4 % (~5 mm): the feet are hidden",
 }
 
