@@ -258,3 +258,10 @@ def test_detector_masks_must_match_the_masks():
     with pytest.raises(ValueError, match="mask shape"):
         residual_obstacles(depth, [m], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
                            detector_masks=[m[:10]])
+
+
+def test_the_builder_names_detector_masks_that_do_not_match():
+    depth, refined, ball = _patch_and_ball(-0.12)
+    builder = MapBuilder(S.K, S.DIST, MapConfig(voxel_map=False))
+    with pytest.raises(ValueError, match="2 detector masks but 1 masks"):
+        builder.update(0, np.eye(4), depth, [refined], [1.0], [], [refined, ball])

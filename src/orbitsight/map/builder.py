@@ -73,9 +73,10 @@ class MapBuilder:
         t1 = time.perf_counter()
         timing["fusion"] = (t1 - t0) * 1e3
         if self.cfg.find_obstacles:
-            if detector_masks is not None:
+            if detector_masks is not None and len(detector_masks) == len(target_masks):
                 # a fitted target's model explains its own parts: a part its min-cut
-                # left out counts as its own only where no model was placed
+                # left out counts as its own only where no model was placed (other
+                # lengths: residual_obstacles says what is wrong)
                 fitted = {e.detection for e in estimates}
                 detector_masks = [m if i in fitted else dm for i, (m, dm) in
                                   enumerate(zip(target_masks, detector_masks, strict=True))]
