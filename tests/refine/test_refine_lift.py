@@ -82,6 +82,8 @@ def test_nan_keypoint_and_mismatched_mask():
     assert not lifted.valid.any()
     with pytest.raises(ValueError, match="mask shape"):
         lift_keypoints(Detection(6, "handrail", 1.0, det.mask[:10], det.keypoints), depth)
+    with pytest.raises(ValueError, match="surface must be"):
+        lift_keypoints(det, depth, LiftConfig(surface="median"))
 
 
 def _plane_scene(z_of_uv, mask_of_uv, size=(120, 160)):

@@ -58,11 +58,13 @@ class LiftConfig:
     """z is the median of this many front pixels nearest to the keypoint in the image
     (0: the quantile itself)."""
     surface: str = "plane"
-    """How z is read off the front pixels: 'plane' fits z = a u + b v + c to them (the
-    pixels within ``front_band_m`` of that plane, refitted once) and takes its value
-    at the keypoint, so a corner of a face seen at a grazing angle gets the face's
-    depth there, not the depth of the pixels beside it; 'nearest' is the median of
-    the ``nearest`` front pixels (also the fallback where no plane fits)."""
+    """How z is read off the front pixels: 'plane' fits z = a u + b v + c to them
+    (refitted on the pixels within ``plane_band_m`` of it) and takes its value at the
+    keypoint, so a corner of a face seen at a grazing angle gets the face's depth
+    there, not the depth of the pixels beside it; only for the keypoints of
+    ``plane_functions``, with sensor depth (``plane_with_stereo``), and where the
+    face does recede (``plane_min_beyond``) as one plane.  'nearest', and the
+    fallback everywhere else: the median of the ``nearest`` front pixels."""
     plane_band_m: float = 0.01
     """Pixels within this of the plane are on it (``surface`` 'plane')."""
     plane_min_beyond: int = 3
@@ -73,8 +75,8 @@ class LiftConfig:
     (held out: a dish's feed tip and mount went from 6.7 to 7.2 mm median with it)."""
     plane_with_stereo: bool = False
     """Use the plane with stereo depth too.  Off: on a steep face stereo smears, and
-    on 16 recordings the plane moved stereo's lifted error by nothing at the median
-    and from 27.6 to 28.6 mm at the 90th percentile (sensor: 30.2 -> 27.3 mm)."""
+    the plane moved stereo's lifted error by nothing at the median and from 27.6 to
+    28.6 mm at the 90th percentile (docs/fitting.md section 1)."""
     ray_fit_radius_px: int = 3
     """Half window for the local affine fit of rays from the organised cloud
     (used only when no intrinsics are given)."""
@@ -131,6 +133,8 @@ def lift_keypoints(
     ``rays`` and ``presence`` keep the ray and p of every predicted keypoint inside
     the image, with depth or without (NaN and 0 for the rest).
     """
+    if cfg.surface not in ("plane", "nearest"):
+        raise ValueError(f"LiftConfig.surface must be 'plane' or 'nearest', got {cfg.surface!r}")
     kp = np.asarray(det.keypoints, np.float64).reshape(-1, 3)
     mask = np.asarray(det.mask, bool)
     h, w = depth.depth.shape
