@@ -19,6 +19,13 @@
 #   fr93201   seed 93201, 60 frames, one moving object
 #   fr93202   seed 93202, 60 frames
 #   fr93203   seed 93203, 60 frames, one moving object
+# (the tenth session then developed on fr93201's fault, so that set is held out for
+# the ninth session's final code only.)
+# SET=fresh2: three more, fixed at the tenth session's start before any was
+# generated, run once on its final code (blocks map-f2933NN); develop nothing on them:
+#   f293301   seed 93301, 60 frames, one moving object
+#   f293302   seed 93302, 60 frames
+#   f293303   seed 93303, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -30,10 +37,12 @@ if [ "$SET" = heldout ]; then
   RUNS=$'ho93101 93101 60 1\nho93102 93102 60 0\nho93103 93103 60 1'
 elif [ "$SET" = fresh ]; then
   RUNS=$'fr93201 93201 60 1\nfr93202 93202 60 0\nfr93203 93203 60 1'
+elif [ "$SET" = fresh2 ]; then
+  RUNS=$'f293301 93301 60 1\nf293302 93302 60 0\nf293303 93303 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout or fresh, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh or fresh2, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
