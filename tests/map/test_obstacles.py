@@ -234,6 +234,35 @@ def test_a_part_the_min_cut_left_out_is_the_targets_own_unless_behind(dz, is_obs
     assert len(low.obstacles) == 1
 
 
+def test_the_far_end_of_a_receding_target_cut_off_is_its_own():
+    # a large target plane receding from 0.7 to 1.4 m across the image; a frame-shaped
+    # occluder 0.5 m away splits its far end off (as on fr93201d's solar panel), and
+    # the min-cut drops that end; the refined mask keeps 5 rows past the occluder.
+    # The end lies beyond the whole mask's depths but is as deep as the mask next to
+    # it: the target's own part, not an obstacle
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    occluder = S.plane_hits(R, [0, 0, -1], [0, 0, 0.5])
+    strip = (u >= 135) & (v >= 35) & (v < 85)
+    ring = (u >= 125) & (v >= 25) & (v < 95) & ~strip
+    occluder[~ring] = np.inf
+    target = S.plane_hits(R, [0.6, 0, -1], [0, 0, 0.9])
+    target[(u >= 125) & ((v < 20) | (v >= 100))] = np.inf  # the hull 2.5 m away there
+    depth, idx = _frame(target, occluder)
+    detector = (idx == 1) | (idx == 2)  # a loose mask over the occluder too
+    refined = (idx == 1) & ~strip
+    z = depth.depth
+    assert np.quantile(z[refined], 0.95) + CFG.own_behind_m < np.median(z[strip])
+
+    def on_strip(cfg):
+        res = residual_obstacles(depth, [refined], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
+                                 cfg, detector_masks=[detector])
+        return [int((ob.mask & strip).sum()) for ob in res.obstacles]
+
+    assert max(on_strip(CFG), default=0) < 0.05 * strip.sum()
+    # with the whole mask's depths alone it is an obstacle
+    assert max(on_strip(ObstacleConfig(own_near_px=0))) > 0.5 * strip.sum()
+
+
 def test_a_placed_targets_cut_part_in_front_is_an_obstacle():
     # the same ball in front, but the detection got a model this frame: the model
     # explains the target's parts, and what its cut left out in front is an occluder

@@ -108,6 +108,13 @@ class ObstacleConfig:
     loose mask covered it, had been swallowed: 89 -> 63 % of its surface covered)."""
     own_behind_m: float = 0.05
     """See ``own_cut_parts``."""
+    own_near_px: int = 12
+    """A cut part beyond the whole refined mask's depths is still the target's own when
+    it lies within ``own_behind_m`` of 95 % of the depths of the refined mask within
+    this many pixels of it (0: off): on a large target receding from the camera the
+    far end lies beyond the mask's 95th percentile.  Found on fr93201d (RGB-D): a
+    solar panel filling the frame, seen with no keypoint, behind an obstacle that cut
+    a strip at its far end off the refined mask; the strip became a map obstacle."""
     fringe_gap_m: float = 0.03
     """... and must touch the target in 3-D too: its nearest point within this of the
     target's points near it, plus the footprint at its depth of the band that keeps it
@@ -299,13 +306,32 @@ def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
 
 def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig) -> np.ndarray:
     """The pixels with depth of ``detector_mask`` that the min-cut's ``mask`` left out
-    and that do not lie behind the refined target (``ObstacleConfig.own_cut_parts``)."""
+    and that do not lie behind the refined target (``ObstacleConfig.own_cut_parts``):
+    behind the whole mask's depths, and behind those of the mask next to them."""
     cut = detector_mask & ~mask & valid
     on = mask & valid
     if not cut.any() or not on.any():
         return np.zeros_like(cut)
     far = float(np.quantile(z[on], 0.95)) + cfg.own_behind_m
-    return cut & (z <= far)
+    own = cut & (z <= far)
+    beyond = cut & ~own
+    if not beyond.any() or cfg.own_near_px <= 0:
+        return own
+    # a part past the whole mask's depths is still the target's own where the mask
+    # next to it is as deep (a large target receding from the camera)
+    r = cfg.own_near_px
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(beyond.astype(np.uint8),
+                                                         connectivity=8)
+    h, w = z.shape
+    for k in range(1, n):
+        x, y, bw, bh = stats[k, :4]
+        win = (slice(max(y - r, 0), min(y + bh + r, h)), slice(max(x - r, 0), min(x + bw + r, w)))
+        part = comp[win] == k
+        near = _dilate(part, r) & on[win]
+        if near.any():
+            local = float(np.quantile(z[win][near], 0.95)) + cfg.own_behind_m
+            own[win] |= part & (z[win] <= local)
+    return own
 
 
 def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
