@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.fit import FitConfig, Skip, fit_object
-from orbitsight.fit.support import SUPPORT_PARAM, ring_points
+from orbitsight.fit.support import SUPPORT_PARAM, ring_open_share, ring_points
 from orbitsight.io.recording import Recording, frame_name
 from orbitsight.io.results import ResultsWriter, detection_result, object_record
 from orbitsight.map.builder import MapBuilder, MapConfig
@@ -109,11 +109,13 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             t_refined = time.perf_counter()
             timing["refine"] += (t_refined - ta) * 1e3
             ta = t_refined
-            support = None
+            support, open_share = None, 0.0
             if cfg.fit.support is not None and det.class_name in SUPPORT_PARAM:
                 support = ring_points(det.mask, depth.points_cam, cfg.fit.support)
+                open_share = ring_open_share(det.mask, depth.points_cam, left, depth.source,
+                                             cfg.fit.support)
             outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
-                                 support=support)
+                                 support=support, open_share=open_share)
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)
                 points[i] = refined.points_cam[::step].astype(np.float32)

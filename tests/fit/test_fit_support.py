@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from orbitsight.camera import transform_points
-from orbitsight.fit.support import SupportConfig, onto_support, ring_points
+from orbitsight.fit.support import (
+    SupportConfig,
+    onto_support,
+    ring_open_share,
+    ring_points,
+    standoff_height,
+)
 
 RNG = np.random.default_rng(3)
 
@@ -177,3 +183,113 @@ def test_stereo_scatter_on_the_surface_is_allowed_for_with_stereo_depth():
     out = onto_support(*args, FitConfig().for_depth("stereo").support)
     assert out is not None
     assert out[1]["S"] == pytest.approx(0.055, abs=0.005)
+
+
+def _standoffs(T_cam_obj: np.ndarray, A: float, S: float, n: int = 200,
+               noise: float = 0.0) -> np.ndarray:
+    """Camera-frame points on the side faces of a handrail's two standoffs (30 mm
+    square, from the foot at z = 0 up to the bar at z = S)."""
+    side = RNG.integers(0, 4, n)
+    a, z = RNG.uniform(-0.015, 0.015, n), RNG.uniform(0.0, S, n)
+    x = np.where(side < 2, a, np.where(side == 2, 0.015, -0.015))
+    y = np.where(side < 2, np.where(side == 0, 0.015, -0.015), a)
+    x = x + np.where(RNG.random(n) < 0.5, -A / 2, A / 2)
+    return transform_points(T_cam_obj, np.c_[x, y, z] + RNG.normal(0.0, noise, (n, 3)))
+
+
+def _bar(T_cam_obj: np.ndarray, A: float, S: float, n: int = 400) -> np.ndarray:
+    x = RNG.uniform(-(A + 0.03) / 2, (A + 0.03) / 2, n)
+    y, z = RNG.uniform(-0.0125, 0.0125, n), S + RNG.uniform(0.0, 0.025, n)
+    return transform_points(T_cam_obj, np.c_[x, y, z])
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.003])
+def test_in_open_space_the_height_comes_from_the_standoffs(noise):
+    # nothing with depth around the rail but the bar's own spill: the standoffs' far
+    # ends are the silhouette, so their reach below the bar is S
+    T_true, s_true = _pose(), 0.055
+    T_fit = _shifted(T_true, s_true - 0.075)  # S at mid-range: the origin 2 cm too low
+    params = {"A": 0.5, "S": 0.075}
+    pts = np.vstack([_bar(T_true, 0.5, s_true), _standoffs(T_true, 0.5, s_true, noise=noise)])
+    spill = _bar(T_true, 0.5, s_true, 20)
+    out = standoff_height("handrail", T_fit, params, pts, spill, 1.0)
+    assert out is not None
+    T, p, extra = out
+    assert p["S"] == pytest.approx(s_true, abs=0.003) and p["A"] == 0.5
+    np.testing.assert_allclose(T[:3, 3], T_true[:3, 3], atol=0.003)
+    np.testing.assert_allclose(T[:3, :3], T_fit[:3, :3])  # the turn is kept
+    bar_fit = transform_points(T_fit, np.array([[0.0, 0.0, 0.075 + 0.0125]]))
+    bar_new = transform_points(T, np.array([[0.0, 0.0, p["S"] + 0.0125]]))
+    np.testing.assert_allclose(bar_new, bar_fit, atol=1e-9)
+    assert extra["standoff_points"] > 150
+    assert extra["standoff_shift_m"] == pytest.approx(0.075 - s_true, abs=0.003)
+
+
+@pytest.mark.parametrize("case", ["surface in reach", "lit around", "bar only", "not mounted",
+                                  "no ring"])
+def test_the_standoffs_give_no_height_unless_in_open_space(case):
+    T, s = _pose(), 0.055
+    pts = np.vstack([_bar(T, 0.5, s), _standoffs(T, 0.5, s) if case != "bar only"
+                     else np.zeros((0, 3))])
+    ring = {"surface in reach": _surface(T), "no ring": None}.get(case, np.zeros((0, 3)))
+    # "lit around": no depth there, but not the black sky (a textureless hull)
+    open_share = 0.2 if case == "lit around" else 1.0
+    cls = "oru_box" if case == "not mounted" else "handrail"
+    params = {"A": 0.5, "S": 0.075} if cls == "handrail" else {"L": 0.4, "W": 0.3, "H": 0.2}
+    assert standoff_height(cls, _shifted(T, s - 0.075), params, pts, ring, open_share) is None
+
+
+def test_the_open_share_of_the_ring_is_the_dark_share_without_depth_with_stereo():
+    h, w = 60, 80
+    mask = np.zeros((h, w), bool)
+    mask[25:35, 30:50] = True
+    pts = np.full((h, w, 3), np.nan)
+    image = np.zeros((h, w, 3), np.uint8)
+    image[:, :40] = 120  # the left half lit (a textureless hull), the right half sky
+    assert ring_open_share(mask, pts, image, "stereo") == pytest.approx(0.5, abs=0.05)
+    # sensor depth: a pixel without depth is no return, lit or not
+    assert ring_open_share(mask, pts, image, "sensor") == 1.0
+    # with depth everywhere nothing is open
+    pts[:] = (0.0, 0.0, 1.0)
+    assert ring_open_share(mask, pts, image, "stereo") == 0.0
+    assert ring_open_share(mask, pts, None, "stereo") == 0.0
+    assert ring_open_share(np.zeros((h, w), bool), pts, image, "sensor") == 0.0
+
+
+@pytest.mark.parametrize("open_share, ring, feet, expect", [
+    (0.0, "surface", False, "support_points"),  # mounted: the surface decides
+    (0.5, "surface", False, None),              # open space around: no surface is sought
+    (0.5, "none", False, "standoff_points"),    # ... with nothing in reach, the standoffs
+    (0.5, "none", True, None),                  # ... unless a foot was fitted: S measured
+    (0.0, "none", False, None),                 # no surface, not open space: the fit stays
+])
+def test_the_fit_uses_the_surface_when_mounted_and_the_standoffs_in_open_space(
+        open_share, ring, feet, expect):
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.joint import JointResult
+    from orbitsight.fit.object import FitConfig, _on_support
+
+    T_true, s = _pose(), 0.055
+    best = JointResult(_shifted(T_true, s - 0.075), {"A": 0.5, "S": 0.075}, 0.0, 0.0, 0.0, 1,
+                       True)
+    pts = np.vstack([_bar(T_true, 0.5, s), _standoffs(T_true, 0.5, s)])
+    support = _surface(T_true) if ring == "surface" else np.zeros((0, 3))
+    out, extra = _on_support(get_template("handrail"), best, support, pts, open_share, feet,
+                             FitConfig())
+    if expect is None:
+        assert out is best and extra == {}
+    else:
+        assert expect in extra and out.params["S"] == pytest.approx(s, abs=0.003)
+
+
+def test_a_fitted_foot_is_a_base_keypoint_in_either_order():
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.object import _base_seen
+
+    tpl = get_template("handrail")  # foot_a, foot_b, end_a, end_b, grip
+    ends = np.array([False, False, True, True, True])
+    assert not _base_seen(tpl, np.arange(5), ends)
+    assert _base_seen(tpl, np.arange(5), ends | [True, False, False, False, False])
+    # the half turn about z: observed foot_a is the template's foot_b
+    assert _base_seen(tpl, np.array([1, 0, 3, 2, 4]), ends | [False, True, False, False, False])
+    assert not _base_seen(get_template("oru_box"), np.arange(11), np.ones(11, bool))

@@ -34,7 +34,7 @@ from orbitsight.fit.size import (
     size_from_cloud,
     size_from_keypoints,
 )
-from orbitsight.fit.support import SupportConfig, onto_support
+from orbitsight.fit.support import SUPPORT_PARAM, SupportConfig, onto_support, standoff_height
 from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
 
 #: Classes the cloud-only fit places by default with stereo depth.  Measured on
@@ -155,13 +155,16 @@ def fit_object(
     index: int = 0,
     *,
     support: np.ndarray | None = None,
+    open_share: float = 0.0,
 ) -> ObjectEstimate | Skip:
     """Place the template of ``det.class_name``: ObjectEstimate, or Skip with a reason.
 
     lifted (k, 3) and refined (N, 3) are in the left camera frame; T_world_cam is
     the (4, 4) left camera pose; ``index`` goes to ObjectEstimate.detection.
     ``support``: (M, 3) camera-frame points around the detection's mask
-    (``fit.support.ring_points``), where a mounted class looks for its surface.
+    (``fit.support.ring_points``), where a mounted class looks for its surface;
+    ``open_share``: the share of that ring looking into open space
+    (``fit.support.ring_open_share``), where it measures its height on itself.
     """
     try:
         tpl = get_template(det.class_name)
@@ -187,7 +190,7 @@ def fit_object(
     with_rays = _with_rays(lifted, obs, valid, weight, pts, cfg)
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays)
+                           with_rays, support, open_share)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -202,7 +205,7 @@ def fit_object(
             starts = starts[:1]
     elif n < 3:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays)
+                           with_rays, support, open_share)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -229,7 +232,8 @@ def fit_object(
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
-    best, extra = _on_support(tpl, best, support, cfg)
+    base = _base_seen(tpl, order, inliers)
+    best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
                      rays_used=int(only.sum()), **extra)
 
@@ -250,12 +254,31 @@ def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig)
             only)
 
 
-def _on_support(tpl, best, support, cfg: FitConfig):
+def _base_seen(tpl, order, used) -> bool:
+    """Whether a keypoint on the mounting surface (``SupportSpec.base_keypoints``) is
+    among the ``used`` (k,) observed keypoints, observed i being template order[i]."""
+    spec = SUPPORT_PARAM.get(tpl.name)
+    if spec is None:
+        return False
+    names = tpl.keypoint_names
+    return any(u and names[o] in spec.base_keypoints for o, u in zip(order, used, strict=True))
+
+
+def _on_support(tpl, best, support, pts, open_share: float, base_seen: bool,
+                cfg: FitConfig):
     """``best`` with a mounted class's origin on the surface around it (``fit.support``),
-    and the extras that say so; unchanged when there is no such surface."""
+    or in open space, when no keypoint on its base was fitted (``base_seen``), its
+    height from its own standoffs in the refined points ``pts``; and the extras that
+    say so.  Unchanged when neither applies."""
     if cfg.support is None or support is None:
         return best, {}
-    moved = onto_support(tpl.name, best.T_cam_obj, best.params, support, cfg.support)
+    if open_share < cfg.support.open_share:
+        moved = onto_support(tpl.name, best.T_cam_obj, best.params, support, cfg.support)
+    elif not base_seen:
+        moved = standoff_height(tpl.name, best.T_cam_obj, best.params, pts, support,
+                                open_share, cfg.support)
+    else:
+        moved = None
     if moved is None:
         return best, {}
     T, params, extra = moved
@@ -328,9 +351,11 @@ def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> O
 
 
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
-                n: int, with_rays) -> ObjectEstimate | Skip:
+                n: int, with_rays, support=None, open_share: float = 0.0
+                ) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
-    each refined briefly (the 0-2 keypoints as constraints), the best refined fully."""
+    each refined briefly (the 0-2 keypoints as constraints), the best refined fully,
+    then stood on its mounting surface as a keypoint fit is (``_on_support``)."""
     few = f"too few keypoints with depth ({n} < 3)"
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
@@ -370,5 +395,7 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
         return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| {med:.3f} m, "
                     f"limit {cfg.max_median_m:.3f} m)", index)
+    best, extra = _on_support(tpl, best, support, pts, open_share,
+                              _base_seen(tpl, np.arange(len(valid)), valid), cfg)
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
-                     rays_used=int(only.sum()))
+                     rays_used=int(only.sum()), **extra)

@@ -21,8 +21,13 @@ that surface is in view around the rail.  So, after the joint fit:
    S becomes the bar's height above the surface (clipped to the catalog range), and
    the origin moves onto it; the bar stays where it was seen.
 
-A handrail with no such surface (open space, or far in front of the hull) keeps its
-fit, and so does every other class.
+A handrail whose surroundings look into open space (a quarter of the ring around
+its mask or more without depth, and dark with stereo: ``ring_open_share``) is not
+mounted, and no surface is sought for it: one floating beside an antenna dish took
+the dish for its surface.  With nothing at all within that reach, its standoffs' far
+ends are its silhouette, so S is the standoffs' reach below the bar in the refined
+points (``standoff_height``).  A handrail with depth around it but no such surface
+(far in front of the hull) keeps its fit, and so does every other class.
 """
 
 from __future__ import annotations
@@ -43,11 +48,16 @@ class SupportSpec:
     """The parameter that is the height of the rest above the surface."""
     axis_offset_m: float
     """The seen part's axis (along x) lies at height param + this."""
+    base_keypoints: tuple[str, ...] = ()
+    """Keypoints on the mounting surface: with one of them fitted the height is
+    measured, and ``standoff_height`` leaves it."""
 
 
-SUPPORT_PARAM: dict[str, SupportSpec] = {"handrail": SupportSpec("S", 0.0125)}
+SUPPORT_PARAM: dict[str, SupportSpec] = {
+    "handrail": SupportSpec("S", 0.0125, ("foot_a", "foot_b"))}
 """Classes whose origin lies on their mounting surface: the handrail's bar, 25 mm
-thick, has its axis 12.5 mm above the standoffs' height S."""
+thick, has its axis 12.5 mm above the standoffs' height S; its feet are on the
+surface."""
 
 
 @dataclass(frozen=True)
@@ -85,26 +95,73 @@ class SupportConfig:
     """The points on the plane must spread along the bar over at least this fraction
     of the standoffs' distance A (5th to 95th percentile): a surface under the whole
     rail, not a strip that another surface happens to cross."""
+    standoff_min_points: int = 15
+    """Open space (``standoff_height``): fewest refined points on the standoffs below
+    the bar for S to be measured from them."""
+    open_share: float = 0.25
+    """A target whose ring looks into open space at least this often
+    (``ring_open_share``) is in open space: no surface is sought for it (a rail
+    floating beside an antenna dish took the dish for its surface, ho93103) and
+    ``standoff_height`` may measure it instead.  Measured: mounted rails 0-0.03 (make
+    eval, ho93102, map40h, map92003, both depths), floating ones 0.42-0.61 (map60,
+    ho93103)."""
+    open_level: int = 8
+    """With stereo depth a pixel without depth looks into open space when its
+    brightest channel is at most this (0-255): the black sky, not a lit hull."""
+    standoff_band_m: float = 0.03
+    """A standoff's points lie within this of its axis along the bar (|x| = A/2)."""
+    standoff_quantile: float = 0.95
+    """Their reach from the bar's axis: this quantile of their distances from it."""
+
+
+def _ring(mask: np.ndarray, cfg: SupportConfig):
+    """(window, ring): the mask's box grown by the ring's width, and (h, w) bool the
+    pixels of that window ``inner_px``-``outer_px`` outside ``mask``; None if empty."""
+    m8 = np.asarray(mask, np.uint8)
+    if not m8.any():
+        return None
+    # only the mask's box grown by the ring's width: the distance transform's window
+    ys, xs = np.nonzero(m8.any(axis=1))[0], np.nonzero(m8.any(axis=0))[0]
+    r = cfg.outer_px + 1
+    win = (slice(max(ys[0] - r, 0), min(ys[-1] + r + 1, m8.shape[0])),
+           slice(max(xs[0] - r, 0), min(xs[-1] + r + 1, m8.shape[1])))
+    far = cv2.distanceTransform(1 - m8[win], cv2.DIST_L2, 3)
+    return win, (far > cfg.inner_px) & (far <= cfg.outer_px)
+
+
+def _has_depth(points: np.ndarray) -> np.ndarray:
+    return np.all(np.isfinite(points), axis=-1) & (points[..., 2] > 0)
 
 
 def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = SupportConfig()
                 ) -> np.ndarray:
     """(N, 3) camera-frame points with depth in a ring of pixels around ``mask`` (H, W);
     ``points_cam``: the frame's (H, W, 3) organised cloud (NaN or z <= 0 where none)."""
-    m8 = np.asarray(mask, np.uint8)
-    if not m8.any():
+    found = _ring(mask, cfg)
+    if found is None:
         return np.zeros((0, 3))
-    # only the mask's box grown by the ring's width: the distance transform's window
-    ys, xs = np.nonzero(m8.any(axis=1))[0], np.nonzero(m8.any(axis=0))[0]
-    r = cfg.outer_px + 1
-    y0, y1 = max(ys[0] - r, 0), min(ys[-1] + r + 1, m8.shape[0])
-    x0, x1 = max(xs[0] - r, 0), min(xs[-1] + r + 1, m8.shape[1])
-    far = cv2.distanceTransform(1 - m8[y0:y1, x0:x1], cv2.DIST_L2, 3)
-    ring = (far > cfg.inner_px) & (far <= cfg.outer_px)
-    p = points_cam[y0:y1, x0:x1][ring].astype(np.float64)
-    p = p[np.all(np.isfinite(p), axis=1) & (p[:, 2] > 0)]
+    win, ring = found
+    p = points_cam[win][ring].astype(np.float64)
+    p = p[_has_depth(p)]
     step = max(1, len(p) // cfg.max_points)
     return p[::step]
+
+
+def ring_open_share(mask: np.ndarray, points_cam: np.ndarray, image: np.ndarray | None,
+                    source: str, cfg: SupportConfig = SupportConfig()) -> float:
+    """Share of the ring's pixels around ``mask`` that look into open space: no depth,
+    and with stereo depth also dark (brightest channel of the left ``image`` at most
+    ``open_level``; stereo finds no depth on a lit textureless hull either).  0 with
+    stereo depth and no image; 0 for an empty mask."""
+    found = _ring(mask, cfg)
+    if found is None or (source == "stereo" and image is None):
+        return 0.0
+    win, ring = found
+    open_ = ~_has_depth(points_cam[win])
+    if source == "stereo":
+        img = np.asarray(image)[win]
+        open_ &= (img.max(axis=2) if img.ndim == 3 else img) <= cfg.open_level
+    return float(open_[ring].mean()) if ring.any() else 0.0
 
 
 def _plane(q: np.ndarray, cfg: SupportConfig, inlier_m: float
@@ -132,6 +189,19 @@ def _plane(q: np.ndarray, cfg: SupportConfig, inlier_m: float
     return n, d, inl
 
 
+def _within_reach(q: np.ndarray, spec: SupportSpec, params: dict[str, float],
+                  bounds: tuple[float, float], cfg: SupportConfig) -> np.ndarray:
+    """(N,) bool: the object-frame points ``q`` (N, 3) where the mounting surface can be
+    for a height within ``bounds``: a shell about the bar's axis out to the surface for
+    the largest height, across it, over the bar's length and ``lateral_m`` each side."""
+    lo, hi = bounds
+    radial = np.hypot(q[:, 1], q[:, 2] - (params[spec.param] + spec.axis_offset_m))
+    near = lo + spec.axis_offset_m - cfg.margin_m
+    far = np.hypot(hi + spec.axis_offset_m + cfg.margin_m, cfg.lateral_m)
+    return ((np.abs(q[:, 0]) <= 0.5 * params.get("A", 0.0) + cfg.lateral_m)
+            & (radial >= near) & (radial <= far))
+
+
 def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float],
                  support: np.ndarray, cfg: SupportConfig = SupportConfig()):
     """(T_cam_obj, params, extras) of the target stood on the mounting surface found
@@ -147,12 +217,9 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     support = np.asarray(support, np.float64)
     inlier_m = cfg.inlier_m + cfg.inlier_z2 * float(np.median(support[:, 2])) ** 2
     q = (support - t) @ R  # object frame
-    # within reach of the bar's axis: out to the surface for the largest S, across it
-    radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
     near = lo + spec.axis_offset_m - cfg.margin_m
-    far = np.hypot(hi + spec.axis_offset_m + cfg.margin_m, cfg.lateral_m)
     length = params.get("A", 0.0)
-    sel = (np.abs(q[:, 0]) <= 0.5 * length + cfg.lateral_m) & (radial >= near) & (radial <= far)
+    sel = _within_reach(q, spec, params, (lo, hi), cfg)
     if sel.sum() < cfg.min_points:
         return None
     q = q[sel]
@@ -187,3 +254,43 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     return T, {**params, spec.param: new_h}, {"support_points": int(inl.sum()),
                                               "support_shift_m": float(h - new_h),
                                               "support_turn_deg": turn}
+
+
+def standoff_height(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float],
+                    points_cam: np.ndarray, support: np.ndarray, open_share: float,
+                    cfg: SupportConfig = SupportConfig()):
+    """(T_cam_obj, params, extras) of a mounted target in open space with its height
+    measured on its own standoffs, or None.
+
+    Open space: at least ``cfg.open_share`` of the ring around the mask looks into it
+    (``open_share``, from ``ring_open_share``) and fewer than ``min_points`` of the
+    ``support`` ring's (N, 3) camera-frame points lie where the mounting surface could
+    be (``onto_support``'s reach), so the standoffs' far ends are the silhouette.
+    The height is then the reach of the refined ``points_cam`` (M, 3) on the
+    standoffs (within ``standoff_band_m`` of |x| = A/2, outside the bar) from the
+    bar's axis, less the axis offset, clipped to the catalog range; the bar stays
+    where it was seen and the turn about it is kept."""
+    spec = SUPPORT_PARAM.get(class_name)
+    if (spec is None or support is None or points_cam is None or "A" not in params
+            or not open_share >= cfg.open_share):
+        return None
+    lo, hi = get_template(class_name).param_ranges[spec.param]
+    R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
+    ring = (np.asarray(support, np.float64).reshape(-1, 3) - t) @ R
+    if _within_reach(ring, spec, params, (lo, hi), cfg).sum() >= cfg.min_points:
+        return None  # depth where the surface could be: not open space
+    h = params[spec.param]
+    axis_z = h + spec.axis_offset_m
+    q = (np.asarray(points_cam, np.float64).reshape(-1, 3) - t) @ R
+    radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
+    # below the bar: farther from its axis than the bar is wide
+    on = ((np.abs(np.abs(q[:, 0]) - 0.5 * params["A"]) <= cfg.standoff_band_m)
+          & (radial > 2 * spec.axis_offset_m))
+    if on.sum() < cfg.standoff_min_points:
+        return None
+    new_h = float(np.clip(np.quantile(radial[on], cfg.standoff_quantile) - spec.axis_offset_m,
+                          lo, hi))
+    T = np.array(T_cam_obj, np.float64, copy=True)
+    T[:3, 3] = t + R @ np.array([0.0, 0.0, h - new_h])  # the bar's centre stays
+    return T, {**params, spec.param: new_h}, {"standoff_points": int(on.sum()),
+                                              "standoff_shift_m": float(h - new_h)}
