@@ -293,3 +293,15 @@ def test_a_fitted_foot_is_a_base_keypoint_in_either_order():
     # the half turn about z: observed foot_a is the template's foot_b
     assert _base_seen(tpl, np.array([1, 0, 3, 2, 4]), ends | [False, True, False, False, False])
     assert not _base_seen(get_template("oru_box"), np.arange(11), np.ones(11, bool))
+
+
+def test_a_row_of_points_along_the_rail_is_no_surface():
+    # all the ring has is a 2-cm strip beside the rail (a hull seam: the only stereo
+    # depth on a plain hull); the plane through it is free to turn about it
+    T_true = _pose()
+    T_fit = _shifted(T_true, 0.055 - 0.075)
+    x, y = RNG.uniform(-0.5, 0.5, 400), RNG.uniform(0.04, 0.06, 400)
+    seam = transform_points(T_true, np.c_[x, y, np.zeros_like(x)])
+    args = ("handrail", T_fit, {"A": 0.5, "S": 0.075}, seam)
+    assert onto_support(*args) is None
+    assert onto_support(*args, SupportConfig(min_across_z=0.0)) is not None

@@ -95,6 +95,14 @@ class SupportConfig:
     """The points on the plane must spread along the bar over at least this fraction
     of the standoffs' distance A (5th to 95th percentile): a surface under the whole
     rail, not a strip that another surface happens to cross."""
+    min_across_z: float = 0.05
+    """... and across the bar, in the plane, over at least this times their median
+    depth (5th to 95th percentile; 0.05 z is about 28 px with the project's rig): a
+    row of points along the rail (a hull seam, the only stereo depth on a plain
+    hull) leaves the plane's turn about it free.  Measured on 399 surfaces found in
+    `make eval`, map40h, map92003 and ho93102 (both depths): the 5 under 0.05 z, all
+    of map92003's stereo rail, put S 15-24 mm off; of the 244 that made S better,
+    none was under 0.064 z."""
     standoff_min_points: int = 15
     """Open space (``standoff_height``): fewest refined points on the standoffs below
     the bar for S to be measured from them."""
@@ -235,9 +243,13 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
         n, d, dist = -n, -d, -dist
     x_on = q[inl, 0]
     span = float(np.subtract(*np.percentile(x_on, [95, 5]))) if len(x_on) else 0.0
+    across_dir = np.cross(n, [1.0, 0.0, 0.0])
+    across_dir /= max(float(np.linalg.norm(across_dir)), 1e-12)
+    across = float(np.subtract(*np.percentile(q[inl] @ across_dir, [95, 5]))) if len(x_on) else 0.0
     if (inl.sum() < cfg.min_points or on_plane < cfg.min_on_plane
             or bar_tilt > cfg.max_bar_tilt_deg
             or span < cfg.min_span * length
+            or across < cfg.min_across_z * float(np.median(support[:, 2]))
             or not near <= dist <= hi + spec.axis_offset_m + cfg.margin_m):
         return None
     # +z from the surface to the bar, square to the bar
