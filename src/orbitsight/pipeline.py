@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.fit import FitConfig, Skip, fit_object
-from orbitsight.fit.support import SUPPORT_PARAM, ring_open_share, ring_points
+from orbitsight.fit.support import SUPPORT_PARAM, ring_support
 from orbitsight.io.recording import Recording, frame_name
 from orbitsight.io.results import ResultsWriter, detection_result, object_record
 from orbitsight.map.builder import MapBuilder, MapConfig
@@ -111,9 +111,8 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             ta = t_refined
             support, open_share = None, 0.0
             if cfg.fit.support is not None and det.class_name in SUPPORT_PARAM:
-                support = ring_points(det.mask, depth.points_cam, cfg.fit.support)
-                open_share = ring_open_share(det.mask, depth.points_cam, left, depth.source,
-                                             cfg.fit.support)
+                support, open_share = ring_support(det.mask, depth.points_cam, left,
+                                                   depth.source, cfg.fit.support)
             outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
                                  support=support, open_share=open_share)
             if len(refined.points_cam):

@@ -145,14 +145,7 @@ def ring_points(mask: np.ndarray, points_cam: np.ndarray, cfg: SupportConfig = S
                 ) -> np.ndarray:
     """(N, 3) camera-frame points with depth in a ring of pixels around ``mask`` (H, W);
     ``points_cam``: the frame's (H, W, 3) organised cloud (NaN or z <= 0 where none)."""
-    found = _ring(mask, cfg)
-    if found is None:
-        return np.zeros((0, 3))
-    win, ring = found
-    p = points_cam[win][ring].astype(np.float64)
-    p = p[_has_depth(p)]
-    step = max(1, len(p) // cfg.max_points)
-    return p[::step]
+    return ring_support(mask, points_cam, None, "sensor", cfg)[0]
 
 
 def ring_open_share(mask: np.ndarray, points_cam: np.ndarray, image: np.ndarray | None,
@@ -161,15 +154,27 @@ def ring_open_share(mask: np.ndarray, points_cam: np.ndarray, image: np.ndarray 
     and with stereo depth also dark (brightest channel of the left ``image`` at most
     ``open_level``; stereo finds no depth on a lit textureless hull either).  0 with
     stereo depth and no image; 0 for an empty mask."""
+    return ring_support(mask, points_cam, image, source, cfg)[1]
+
+
+def ring_support(mask: np.ndarray, points_cam: np.ndarray, image: np.ndarray | None,
+                 source: str, cfg: SupportConfig = SupportConfig()) -> tuple[np.ndarray, float]:
+    """``ring_points`` and ``ring_open_share`` from one pass over the ring."""
     found = _ring(mask, cfg)
-    if found is None or (source == "stereo" and image is None):
-        return 0.0
+    if found is None:
+        return np.zeros((0, 3)), 0.0
     win, ring = found
-    open_ = ~_has_depth(points_cam[win])
+    window = points_cam[win]
+    has = _has_depth(window)
+    p = window[ring & has].astype(np.float64)
+    step = max(1, len(p) // cfg.max_points)
+    if (source == "stereo" and image is None) or not ring.any():
+        return p[::step], 0.0
+    open_ = ~has
     if source == "stereo":
         img = np.asarray(image)[win]
         open_ &= (img.max(axis=2) if img.ndim == 3 else img) <= cfg.open_level
-    return float(open_[ring].mean()) if ring.any() else 0.0
+    return p[::step], float(open_[ring].mean())
 
 
 def _plane(q: np.ndarray, cfg: SupportConfig, inlier_m: float
