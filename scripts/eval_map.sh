@@ -26,6 +26,11 @@
 #   f293301   seed 93301, 60 frames, one moving object
 #   f293302   seed 93302, 60 frames
 #   f293303   seed 93303, 60 frames, one moving object
+# SET=fresh3: three more, fixed at the eleventh session's start before any was
+# generated, run once on its final code (blocks map-f393NN); develop nothing on them:
+#   f393401   seed 93401, 60 frames, one moving object
+#   f393402   seed 93402, 60 frames
+#   f393403   seed 93403, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -39,10 +44,12 @@ elif [ "$SET" = fresh ]; then
   RUNS=$'fr93201 93201 60 1\nfr93202 93202 60 0\nfr93203 93203 60 1'
 elif [ "$SET" = fresh2 ]; then
   RUNS=$'f293301 93301 60 1\nf293302 93302 60 0\nf293303 93303 60 1'
+elif [ "$SET" = fresh3 ]; then
+  RUNS=$'f393401 93401 60 1\nf393402 93402 60 0\nf393403 93403 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh or fresh2, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2 or fresh3, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
