@@ -276,10 +276,11 @@ def test_the_fit_uses_the_surface_when_mounted_and_the_standoffs_in_open_space(
     support = _surface(T_true) if ring == "surface" else np.zeros((0, 3))
     out, extra = _on_support(get_template("handrail"), best, support, pts, open_share, feet,
                              FitConfig())
-    if expect is None:
-        assert out is best and extra == {}
+    if expect is None:  # the height stays the fit's: unmeasured unless a foot was fitted
+        assert out is best and extra == ({} if feet else {"unmeasured": ("S",)})
     else:
-        assert expect in extra and out.params["S"] == pytest.approx(s, abs=0.003)
+        assert expect in extra and "unmeasured" not in extra
+        assert out.params["S"] == pytest.approx(s, abs=0.003)
 
 
 def test_a_fitted_foot_is_a_base_keypoint_in_either_order():

@@ -191,3 +191,40 @@ def test_align_to_symmetry_takes_a_stack_and_aligns_each_on_its_own(cls):
         np.testing.assert_allclose(A, align_to_symmetry(R, ref, syms), atol=1e-12)
         # the aligned rotation is never farther from the reference than the input
         assert np.trace(ref.T @ A) >= np.trace(ref.T @ R) - 1e-12
+
+
+def test_a_handrail_height_left_unmeasured_neither_votes_nor_moves_the_origin():
+    # 12 frames measure S on the surface; 8 keep the fit's start (0.075), their bar
+    # where it was seen, so their origin lies 2 cm below the true one along z
+    rng = np.random.default_rng(3)
+    T = S.pose([0.2, -0.1, 1.2], [0.4, -0.3, 0.2])
+    fusion = ObjectFusion()
+    for f in range(20):
+        guess = f % 5 in (1, 3)
+        s = 0.075 if guess else 0.055 + rng.normal() * 0.001
+        Tf = T.copy()
+        Tf[:3, 3] += T[:3, 2] * (0.055 - s) + rng.normal(size=3) * 0.001
+        e = S.estimate("handrail", Tf, params={"A": 0.6, "S": s})
+        if guess:
+            e.extra["unmeasured"] = ("S",)
+        fusion.update(f, [e])
+    (o,) = fusion.objects()
+    assert o.params["S"] == pytest.approx(0.055, abs=0.002)
+    assert np.linalg.norm(o.T_world_obj[:3, 3] - T[:3, 3]) < 0.002
+    # too few frames measured it (3 < FusionConfig.min_measured): the mean of all, and
+    # every frame a guess: the guess is all there is; the bars stay as seen either way
+    for measured in (3, 0):
+        fusion = ObjectFusion()
+        for f in range(8):
+            s = 0.07 if f < measured else 0.075
+            Tf = T.copy()
+            Tf[:3, 3] += T[:3, 2] * (0.07 - s)
+            e = S.estimate("handrail", Tf, params={"A": 0.6, "S": s})
+            if f >= measured:
+                e.extra["unmeasured"] = ("S",)
+            fusion.update(f, [e])
+        (o,) = fusion.objects()
+        s_all = (3 * 0.07 + 5 * 0.075) / 8 if measured else 0.075
+        assert o.params["S"] == pytest.approx(s_all, abs=1e-4)
+        bar = o.T_world_obj[:3, 3] + o.T_world_obj[:3, 2] * o.params["S"]
+        assert np.allclose(bar, T[:3, 3] + T[:3, 2] * 0.07, atol=1e-4)

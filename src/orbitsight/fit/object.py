@@ -269,9 +269,14 @@ def _on_support(tpl, best, support, pts, open_share: float, base_seen: bool,
     """``best`` with a mounted class's origin on the surface around it (``fit.support``),
     or in open space, when no keypoint on its base was fitted (``base_seen``), its
     height from its own standoffs in the refined points ``pts``; and the extras that
-    say so.  Unchanged when neither applies."""
+    say so.  Unchanged when neither applies; then, without a base keypoint, the extra
+    ``unmeasured`` names the height parameter (the fusion leaves it out)."""
+    spec = SUPPORT_PARAM.get(tpl.name)
+    # the height of a mounted class is measured by a base keypoint, the surface or the
+    # standoffs; otherwise it is the fit's start, and the map does not average it
+    guess = {} if spec is None or base_seen else {"unmeasured": (spec.param,)}
     if cfg.support is None or support is None:
-        return best, {}
+        return best, guess
     if open_share < cfg.support.open_share:
         moved = onto_support(tpl.name, best.T_cam_obj, best.params, support, cfg.support)
     elif not base_seen:
@@ -280,7 +285,7 @@ def _on_support(tpl, best, support, pts, open_share: float, base_seen: bool,
     else:
         moved = None
     if moved is None:
-        return best, {}
+        return best, guess
     T, params, extra = moved
     return replace(best, T_cam_obj=T, params=params), extra
 

@@ -215,6 +215,17 @@ def _within_reach(q: np.ndarray, spec: SupportSpec, params: dict[str, float],
             & (radial >= near) & (radial <= far))
 
 
+def keep_seen_part(class_name: str, T_obj: np.ndarray, height: float, new_height: float
+                   ) -> np.ndarray:
+    """(4, 4) ``T_obj`` (object to any frame) of a mounted class with its height changed
+    from ``height`` to ``new_height`` and the part seen (the bar) where it was: the
+    origin moves along the object's z by the difference."""
+    T = np.array(T_obj, np.float64, copy=True)
+    if class_name in SUPPORT_PARAM:
+        T[:3, 3] = T[:3, 3] + T[:3, 2] * (height - new_height)
+    return T
+
+
 def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float],
                  support: np.ndarray, cfg: SupportConfig = SupportConfig()):
     """(T_cam_obj, params, extras) of the target stood on the mounting surface found
@@ -307,7 +318,6 @@ def standoff_height(class_name: str, T_cam_obj: np.ndarray, params: dict[str, fl
         return None
     new_h = float(np.clip(np.quantile(radial[on], cfg.standoff_quantile) - spec.axis_offset_m,
                           lo, hi))
-    T = np.array(T_cam_obj, np.float64, copy=True)
-    T[:3, 3] = t + R @ np.array([0.0, 0.0, h - new_h])  # the bar's centre stays
+    T = keep_seen_part(class_name, T_cam_obj, h, new_h)  # the bar's centre stays
     return T, {**params, spec.param: new_h}, {"standoff_points": int(on.sum()),
                                               "standoff_shift_m": float(h - new_h)}

@@ -9,16 +9,21 @@ mean, rotations by ``scipy.spatial.transform.Rotation.mean`` after each
 observation is turned to the symmetry-equivalent nearest the current estimate
 (the catalog's pose symmetries, discrete or continuous).  Observations are
 weighted by score / range^2, because stereo depth error grows with the square of
-the range.  A track whose positions follow a line in time by more than the noise
-is *moving*: it is then predicted with a constant velocity for association and
-reported from its recent observations, never duplicated.  Tracks seen fewer than
-``min_observations`` times do not enter the output map.
+the range.  A mounted class (a handrail, ``fit.support``) is fused on the part it
+is seen by: its height comes first (from the frames that measured it, when
+``min_measured`` did: ``ObjectEstimate.extra['unmeasured']`` marks the others), and
+each observation's origin is moved onto that height with its bar kept where it
+was seen before the translations are averaged.  A track whose positions follow a
+line in time by more than the noise is *moving*: it is then predicted with a
+constant velocity for association and reported from its recent observations, never
+duplicated.  Tracks seen fewer than ``min_observations`` times do not enter the
+output map.
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -27,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
 from orbitsight.eval.pose_error import symmetry_group
+from orbitsight.fit.support import SUPPORT_PARAM, keep_seen_part
 from orbitsight.map.types import MapObject
 from orbitsight.structures import ObjectEstimate
 
@@ -72,6 +78,12 @@ class FusionConfig:
     were never seen in the same frame (a track split by a bad early estimate)."""
     merge_gate_scale: float = 1.5
     """Merge radius as a multiple of the association gate."""
+    min_measured: int = 10
+    """A parameter that some observations did not measure (``Observation.unmeasured``)
+    is the mean of those that did when there are at least this many, else of all: a
+    handrail's height from a stereo surface is off by 1-2 cm now and then, and the
+    median of a few such does not leave them out (map92003: 6 of 53, median 15 mm
+    low; map60: 36 of 60, 2 mm)."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +107,9 @@ class Observation:
     score: float
     weight: float
     """Fusion weight (score / range^p)."""
+    unmeasured: frozenset[str] = frozenset()
+    """Parameters the fit did not measure (``ObjectEstimate.extra['unmeasured']``: a
+    mounted class's height with neither its base nor a surface seen)."""
 
 
 @lru_cache(maxsize=64)
@@ -270,27 +285,54 @@ class Track:
         mot = self.motion(cfg)
         # a moving track's pose comes from its recent observations carried to its
         # last frame; its parameters (the object's size does not change) from all
+        names = list(self.observations[0].params)
+        p_mean, p_std = self._params(names, cfg)
+        fused = dict(zip(names, map(float, p_mean), strict=True))
         obs = self.observations[-cfg.window:] if mot is not None else self.observations
+        obs = [self._rebased(o, fused) for o in obs]
         w = np.array([o.weight for o in obs])
         last = self.observations[-1].frame
         syms = get_template(self.class_name).symmetries
         tr, Rs = self._carried(obs, last, mot, syms)
         t_mean, t_std, _ = robust_mean(tr, w, cfg.trim_mads, cfg.trim_floor_m)
         R, r_std = mean_rotation(Rs, w, syms, cfg)
-        names = list(obs[0].params)
-        pv = np.array([[o.params[n] for n in names] for o in self.observations])
-        p_mean, p_std, _ = robust_mean(pv, np.array([o.weight for o in self.observations]),
-                                       cfg.trim_mads, cfg.trim_floor_m)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t_mean
         return MapObject(
             id=self.id, class_name=self.class_name, category_id=self.category_id,
             score=float(np.mean([o.score for o in self.observations])),
             observations=len(self.frames),
-            params=dict(zip(names, map(float, p_mean), strict=True)),
+            params=fused,
             T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
             param_std=dict(zip(names, map(float, p_std), strict=True)),
             first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None)
+
+
+    def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, std) per parameter over all observations; a parameter that some
+        observations did not measure (``Observation.unmeasured``) from the others when
+        there are ``cfg.min_measured`` of them."""
+        pv = np.array([[o.params[n] for n in names] for o in self.observations])
+        w = np.array([o.weight for o in self.observations])
+        mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
+        for j, n in enumerate(names):
+            seen = np.array([n not in o.unmeasured for o in self.observations])
+            if seen.sum() >= cfg.min_measured and not seen.all():
+                m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
+                mean[j], std[j] = m[0], s[0]
+        return mean, std
+
+    def _rebased(self, o: Observation, params: dict[str, float]) -> Observation:
+        """``o`` of a mounted class at the fused height: the part it saw (a handrail's
+        bar) stays, its origin moves onto the fused height (by that height's error for
+        a frame that measured it, by the fit's guess less the fused height for one that
+        did not: ``Observation.unmeasured``)."""
+        spec = SUPPORT_PARAM.get(self.class_name)
+        if spec is None:
+            return o
+        T = keep_seen_part(self.class_name, o.T_world_obj, o.params[spec.param],
+                           params[spec.param])
+        return replace(o, T_world_obj=T)
 
 
 class ObjectFusion:
@@ -341,7 +383,8 @@ class ObjectFusion:
             rng = max(float(np.linalg.norm(e.T_cam_obj[:3, 3])), 0.3)
             tr.observations.append(Observation(
                 frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
-                float(e.score) / rng ** self.cfg.range_power))
+                float(e.score) / rng ** self.cfg.range_power,
+                frozenset(e.extra.get("unmeasured", ()))))
             out.append(tr.id)
         return out
 
