@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scenes as S
 
+from orbitsight.catalog import get_template
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.cloud import hypothesis_cost
 from orbitsight.refine import lift_keypoints, refine_mask
@@ -100,3 +101,52 @@ def test_cloud_only_fit_does_not_hang_on_the_point_subset(cls, seed):
         assert not isinstance(est, Skip), est
         errs.append(S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]))
     assert max(errs) < 10.0, np.round(errs, 1)
+
+
+def _only(lifted: LiftedKeypoints, names: list[str], keep: str) -> LiftedKeypoints:
+    v = np.zeros_like(lifted.valid)
+    v[names.index(keep)] = True
+    return LiftedKeypoints(np.where(v[:, None], lifted.points_cam, np.nan), v,
+                           np.where(v, lifted.weight, 0.0))
+
+
+TANK = FitConfig(cloud_only=("fuel_tank",))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_tank_seen_with_one_lug_or_its_feed_port_is_placed(seed):
+    # the keypoint fixes the roll about the axis; the valve in the cloud the half turn
+    det, lifted, refined, _, T = _inputs("fuel_tank", seed)
+    names = list(get_template("fuel_tank").keypoint_names)
+    off_axis = [names[i] for i in np.flatnonzero(lifted.valid)
+                if names[i] in ("lug_a", "lug_b", "feed_port")]
+    assert off_axis
+    for keep in off_axis:
+        est = fit_object(det, _only(lifted, names, keep), refined, EYE, TANK)
+        assert not isinstance(est, Skip), (keep, est)
+        rot = S.rotation_error_deg("fuel_tank", est.T_cam_obj[:3, :3], T[:3, :3])
+        assert rot < 3.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01, (keep, rot)
+    # the valve alone leaves the roll free: skipped, as before
+    est = fit_object(det, _only(lifted, names, "valve"), refined, EYE, TANK)
+    assert isinstance(est, Skip) and "the cloud-only fit needs 2" in est.reason
+
+
+def test_a_tie_between_two_poses_far_apart_is_no_decision():
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    from orbitsight.fit.object import _alternative_ratio
+
+    tpl = get_template("fuel_tank")
+
+    def fit(deg):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("y", deg, degrees=True).as_matrix()
+        return SimpleNamespace(T_cam_obj=T)
+
+    brief = [fit(0), fit(10), fit(180)]
+    assert _alternative_ratio(tpl, np.eye(3), brief, np.array([1.0, 1.0, 1.001]), 60) \
+        == pytest.approx(1.001)  # the half turn scores as well: no decision
+    assert _alternative_ratio(tpl, np.eye(3), brief, np.array([1.0, 1.0, 1.5]), 60) == 1.5
+    assert _alternative_ratio(tpl, np.eye(3), brief[:2], np.array([1.0, 1.2]), 60) == np.inf

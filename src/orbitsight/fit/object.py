@@ -13,6 +13,7 @@ import numpy as np
 
 from orbitsight.catalog import get_template
 from orbitsight.errors import TemplateError
+from orbitsight.eval.pose_error import rotation_error_deg
 from orbitsight.fit.cloud import (
     cloud_hypotheses,
     extent_mask,
@@ -103,6 +104,22 @@ class FitConfig:
     axis).  With fewer, a rail's length or a box's far side is a guess (map92002's
     handrail, seen with no keypoint, was placed 86 degrees off at mid-range sizes;
     map92003's, seen with one, 22-31 mm off)."""
+    cloud_fewer_seen: tuple[tuple[str, tuple[str, ...]], ...] = (
+        ("fuel_tank", ("lug_a", "lug_b", "feed_port")),)
+    """(class, keypoints) placed with one keypoint fewer than ``cloud_min_seen`` seen
+    when every keypoint seen is one of these and the cloud decides between the poses
+    they leave open (``cloud_decisive_ratio``): a fuel tank's lug or feed port fixes its
+    roll about the axis but leaves the half turn that swaps valve and bottom, which the
+    valve in the cloud tells; its valve or bottom alone leaves the roll free (make
+    eval's tanks, seen with the valve only: 7 placements, median 85 degrees off)."""
+    cloud_decisive_ratio: float = 1.05
+    """...: the best brief fit's score must be lower than that of every brief fit more
+    than ``cloud_alternative_deg`` away by this factor.  Measured on the RGB-D map
+    recordings' tanks seen with one keypoint (docs/fitting.md section 7): of 138
+    placements, 34 were 25-180 degrees off, 30 of them with a ratio under 1.03; of the
+    104 right ones about 80 % have a ratio over 1.05."""
+    cloud_alternative_deg: float = 60.0
+    """A brief fit this far (degrees) from the best is an alternative pose."""
     cloud_score_points: int = 1000
     """Points on which the cloud-only fit scores its starts and picks among the brief
     fits (a fit itself uses ``joint.max_points``)."""
@@ -355,6 +372,15 @@ def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> O
     )
 
 
+def _alternative_ratio(tpl, R: np.ndarray, brief, costs: np.ndarray, min_deg: float) -> float:
+    """The lowest score among the ``brief`` fits more than ``min_deg`` from rotation
+    ``R`` (the best's; up to the class's symmetries), over the lowest of all; inf when
+    none is that far."""
+    far = [c for r, c in zip(brief, costs, strict=True)
+           if rotation_error_deg(r.T_cam_obj[:3, :3], R, tpl.symmetries) > min_deg]
+    return float(min(far) / max(costs.min(), 1e-12)) if far else float("inf")
+
+
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
                 n: int, with_rays, support=None, open_share: float = 0.0
                 ) -> ObjectEstimate | Skip:
@@ -367,6 +393,11 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     obs_r, valid_r, weight_r, only = with_rays
     seen = n + int(only.sum())
     need = cfg.cloud_min_seen - any(sym.kind == "continuous" for sym in tpl.symmetries)
+    fewer = dict(cfg.cloud_fewer_seen).get(tpl.name, ())
+    names = np.asarray(tpl.keypoint_names)[valid_r]
+    decide = seen < need and len(names) > 0 and all(k in fewer for k in names)
+    if decide:
+        need -= 1
     if seen < need:
         return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
     params = tpl.default_params()
@@ -389,10 +420,16 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         brief.append(refine_joint(tpl.name, R, t, p0, sub, obs_r, valid_r, weight_r,
                                   kp_inlier=valid_r, prior=p0, prior_mask=from_cloud, cfg=quick,
                                   kp_ray_only=only))
-    b = min(brief, key=lambda r: hypothesis_cost(
+    costs = np.array([hypothesis_cost(
         tpl.name, r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], r.params, scored, obs_r, valid_r,
-        score, kp_ray_only=only))
+        score, kp_ray_only=only) for r in brief])
+    b = brief[int(np.argmin(costs))]
     R = b.T_cam_obj[:3, :3]
+    if decide:
+        ratio = _alternative_ratio(tpl, R, brief, costs, cfg.cloud_alternative_deg)
+        if ratio < cfg.cloud_decisive_ratio:
+            return Skip(f"{few}, {seen} seen: the cloud does not decide between two poses "
+                        f"(score ratio under {cfg.cloud_decisive_ratio})", index)
     p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
     best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
                    valid_r, cfg, prior_mask=extent_mask(tpl.name), ray_only=only)
