@@ -78,3 +78,17 @@ def test_axis_only_poses_put_the_line_on_the_observations():
     assert len(poses) == 8
     for Rp, tp in poses:
         np.testing.assert_allclose(kp @ Rp.T + tp, obs, atol=1e-9)
+
+
+@pytest.mark.parametrize("share", [1.0, 0.4])  # the whole dish, or a sector of it
+def test_the_dish_diameter_comes_from_its_rim_on_evenly_spread_points(share):
+    from orbitsight.fit.size import size_from_cloud
+
+    # points spread evenly over the dish cone (z = 0.15 D rho / (D/2)), as pixels are
+    rng = np.random.default_rng(0)
+    D = 0.8
+    rho = D / 2 * np.sqrt(rng.uniform(size=4000))  # area-uniform radii
+    phi = rng.uniform(0, 2 * np.pi * share, size=4000)
+    pts = np.c_[rho * np.cos(phi), rho * np.sin(phi), 0.15 * D * rho / (D / 2)]
+    out = size_from_cloud("antenna_dish", {"D": 0.6, "F": 0.4}, pts)
+    assert out["D"] == pytest.approx(D, rel=0.003) and out["F"] == 0.4

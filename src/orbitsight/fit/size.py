@@ -212,6 +212,8 @@ def size_from_keypoints(
     return _clip(tpl, x), measured
 
 
+RIM_QUANTILE = 0.98
+"""The quantile of the dish points' distance from the boresight that measures its rim."""
 CLOUD_PARAMS: dict[str, tuple[str, ...]] = {"antenna_dish": ("D",)}
 """Parameters measured on the refined cloud rather than from keypoint pairs."""
 
@@ -229,8 +231,11 @@ def size_from_cloud(
 ) -> dict[str, float]:
     """Parameters that keypoints cannot measure (``CLOUD_PARAMS``), from (N, 3)
     refined points in the object frame at the current pose.  Today: antenna_dish
-    D = twice the rim radius (98th percentile of the dish points' distance from the
-    boresight)."""
+    D = twice the rim radius: the 98th percentile of the dish points' distance rho
+    from the boresight over sqrt(0.98), as points spread evenly over a disk or cone
+    of radius R (pixels on its surface) have their q-quantile of rho at R sqrt(q)
+    (without the division: D 0.3-0.9 % short in whole views of the map recordings'
+    dishes, docs/fitting.md section 3)."""
     tpl = get_template(class_name)
     out = dict(params)
     if tpl.name == "antenna_dish" and len(points_obj) >= 10:
@@ -239,5 +244,6 @@ def size_from_cloud(
         on_dish = (points_obj[:, 2] > -0.02) & (points_obj[:, 2] < 0.15 * D + 0.05) & (rho > 0.05)
         if on_dish.sum() >= 10:
             lo, hi = tpl.param_ranges["D"]
-            out["D"] = float(np.clip(2 * np.quantile(rho[on_dish], 0.98), lo, hi))
+            q = RIM_QUANTILE
+            out["D"] = float(np.clip(2 * np.quantile(rho[on_dish], q) / np.sqrt(q), lo, hi))
     return out
