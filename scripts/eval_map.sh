@@ -31,6 +31,13 @@
 #   f393401   seed 93401, 60 frames, one moving object
 #   f393402   seed 93402, 60 frames
 #   f393403   seed 93403, 60 frames, one moving object
+# (the eleventh session then traced f393401's target reported as an obstacle, so that
+# set is held out for its code before that fix only.)
+# SET=fresh4: three more, fixed in the eleventh session before any was generated, for
+# its fix of that fault (blocks map-f493NN); develop nothing on them:
+#   f493501   seed 93501, 60 frames, one moving object
+#   f493502   seed 93502, 60 frames
+#   f493503   seed 93503, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -46,10 +53,12 @@ elif [ "$SET" = fresh2 ]; then
   RUNS=$'f293301 93301 60 1\nf293302 93302 60 0\nf293303 93303 60 1'
 elif [ "$SET" = fresh3 ]; then
   RUNS=$'f393401 93401 60 1\nf393402 93402 60 0\nf393403 93403 60 1'
+elif [ "$SET" = fresh4 ]; then
+  RUNS=$'f493501 93501 60 1\nf493502 93502 60 0\nf493503 93503 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2 or fresh3, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3 or fresh4, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
