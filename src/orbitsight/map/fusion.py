@@ -283,8 +283,8 @@ class Track:
 
     def _estimate(self, cfg: FusionConfig) -> MapObject:
         mot = self.motion(cfg)
-        # a moving track's pose comes from its recent observations carried to its
-        # last frame; its parameters (the object's size does not change) from all
+        # parameters from all observations (the object's size does not change); a
+        # moving track's pose from its recent ones carried to its last frame
         names = list(self.observations[0].params)
         p_mean, p_std = self._params(names, cfg)
         fused = dict(zip(names, map(float, p_mean), strict=True))
@@ -306,7 +306,6 @@ class Track:
             T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
             param_std=dict(zip(names, map(float, p_std), strict=True)),
             first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None)
-
 
     def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) per parameter over all observations; a parameter that some
