@@ -34,8 +34,8 @@
 # (the eleventh session then traced f393401's target reported as an obstacle, so that
 # set is held out for its final code only.)
 # SET=fresh4: three more, fixed in the eleventh session before any was generated, for
-# checking a fix of that fault (none made yet; blocks map-f493NN); not run yet,
-# develop nothing on them:
+# checking a fix of that fault (none was made), then run once on its final code
+# (blocks map-f493NN); develop nothing on them:
 #   f493501   seed 93501, 60 frames, one moving object
 #   f493502   seed 93502, 60 frames
 #   f493503   seed 93503, 60 frames, one moving object
