@@ -49,13 +49,15 @@ eval-map: $(STAMP)
 # on three fixed at its end and run once (93201-93203), blocks map-fr93201 ..., and
 # on three fixed at the tenth session's start (93301-93303), blocks map-f293301 ...,
 # on three fixed at the eleventh's (93401-93403), blocks map-f393401 ..., and on
-# three fixed later in it (93501-93503), blocks map-f493501 ...; about 5 minutes each.
+# three fixed later in it (93501-93503), blocks map-f493501 ..., and on three fixed
+# at the twelfth's start (93601-93603), blocks map-f593601 ...; about 5 minutes each.
 eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh2 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh3 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh4 bash scripts/eval_map.sh
+	PY=$(PY) OUT=$(OUT) SET=fresh5 bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export

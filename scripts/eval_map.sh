@@ -39,6 +39,12 @@
 #   f493501   seed 93501, 60 frames, one moving object
 #   f493502   seed 93502, 60 frames
 #   f493503   seed 93503, 60 frames, one moving object
+# SET=fresh5: three more, fixed at the twelfth session's start before any was
+# generated, to be run once on its final code (blocks map-f593NN); develop nothing on
+# them:
+#   f593601   seed 93601, 60 frames, one moving object
+#   f593602   seed 93602, 60 frames
+#   f593603   seed 93603, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -56,10 +62,12 @@ elif [ "$SET" = fresh3 ]; then
   RUNS=$'f393401 93401 60 1\nf393402 93402 60 0\nf393403 93403 60 1'
 elif [ "$SET" = fresh4 ]; then
   RUNS=$'f493501 93501 60 1\nf493502 93502 60 0\nf493503 93503 60 1'
+elif [ "$SET" = fresh5 ]; then
+  RUNS=$'f593601 93601 60 1\nf593602 93602 60 0\nf593603 93603 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3 or fresh4, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4 or fresh5, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
