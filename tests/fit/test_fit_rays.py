@@ -126,9 +126,10 @@ def test_rays_are_off_when_asked():
 
 
 def test_default_cloud_only_classes():
-    det, _, lifted, refined, _, _ = _inputs("fuel_tank", 0)
-    out = fit_object(det, _keep(lifted, 1, True), refined, EYE)
-    assert out == Skip("too few keypoints with depth (1 < 3)", 0)
+    det, _, lifted, refined, _, _ = _inputs("solar_panel", 0)
+    for depth in ("stereo", "sensor"):
+        out = fit_object(det, _keep(lifted, 1, True), refined, EYE, FitConfig().for_depth(depth))
+        assert out == Skip("too few keypoints with depth (1 < 3)", 0)
     det, _, lifted, refined, _, _ = _inputs("oru_box", 2)
     est = fit_object(det, _keep(lifted, 1, True), refined, EYE)
     assert not isinstance(est, Skip) and est.extra["cloud_only"]
@@ -160,12 +161,15 @@ def test_sensor_depth_adds_the_antenna_dish_which_needs_one_keypoint_seen():
 
 
 @pytest.mark.parametrize("n", [0, 1])
-def test_sensor_depth_places_a_fuel_tank_seen_with_two_keypoints(n):
+@pytest.mark.parametrize("depth", ["stereo", "sensor"])
+def test_a_fuel_tank_seen_with_two_keypoints_is_placed_with_either_depth(n, depth):
     det, _, lifted, refined, _, T = _inputs("fuel_tank", 0)
     assert lifted.valid.sum() == 2  # the other keypoints are hidden
     keep = _keep(lifted, n, True)
-    assert isinstance(fit_object(det, keep, refined, EYE), Skip)  # stereo: skipped
-    est = fit_object(det, keep, refined, EYE, FitConfig().for_depth("sensor"))
+    off = FitConfig(cloud_only=False, cloud_only_sensor=False).for_depth(depth)
+    assert fit_object(det, keep, refined, EYE, off) == Skip(
+        f"too few keypoints with depth ({n} < 3)", 0)
+    est = fit_object(det, keep, refined, EYE, FitConfig().for_depth(depth))
     assert not isinstance(est, Skip), est
     assert est.extra["cloud_only"] and est.extra["rays_used"] == 2 - n
     rot = S.rotation_error_deg("fuel_tank", est.T_cam_obj[:3, :3], T[:3, :3])

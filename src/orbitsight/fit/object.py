@@ -40,15 +40,15 @@ from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, Re
 
 #: Classes the cloud-only fit places by default with stereo depth.  Measured on
 #: ``make eval``'s and the map recordings (docs/fitting.md section 7): box, grapple
-#: fixture and handrail land within about 2 degrees and 0.5 % of the distance; with
-#: stereo the fuel tank and the antenna dish get wrong clouds, and the solar panel's
+#: fixture and handrail land within about 2 degrees and 0.5 % of the distance; the fuel
+#: tank, seen with 2 keypoints or with one that lets the cloud decide
+#: (``FitConfig.cloud_fewer_seen``), maps within millimetres on stereo too (twelfth
+#: session); with stereo the antenna dish gets a wrong cloud, and the solar panel's
 #: side of the hinge is a guess with either depth.
-CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail")
-#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face and the fuel
-#: tank's shell have depth: map92001d, map92003d: fused dishes within 1-3 mm (with
-#: stereo 58-126 mm); map40hd, map92001d, map92002d: tanks seen with 2 keypoints or
-#: more at 1.4-2.3 degrees median, fused within 0.8-4.1 mm.
-CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish", "fuel_tank")
+CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail", "fuel_tank")
+#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face has depth:
+#: map92001d, map92003d: fused dishes within 1-3 mm (with stereo 58-126 mm).
+CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish")
 
 
 @dataclass(frozen=True)
