@@ -40,8 +40,9 @@
 #   f493502   seed 93502, 60 frames
 #   f493503   seed 93503, 60 frames, one moving object
 # SET=fresh5: three more, fixed at the twelfth session's start before any was
-# generated, to be run once on its final code (blocks map-f593NN); develop nothing on
-# them:
+# generated, and run once on the thirteenth session's final code (blocks map-f593NN;
+# that session's end was the first final code after the twelfth); since then they are
+# no longer held out:
 #   f593601   seed 93601, 60 frames, one moving object
 #   f593602   seed 93602, 60 frames
 #   f593603   seed 93603, 60 frames, one moving object
