@@ -71,8 +71,16 @@ class FusionConfig:
     motion_min_obs: int = 5
     """Observations needed before a track may be declared moving."""
     window: int = 8
-    """Recent observations a moving track's pose is taken from (carried to its last
-    frame by the fitted motion)."""
+    """Recent observations a moving track is predicted from for association (carried
+    to the frame by the fitted motion)."""
+    carry_frames: float = 8.0
+    """A moving track's pose is the weighted mean of its observations of the last
+    3 x this many frames carried to its last frame by the fitted motion, each weight
+    divided by 1 + (dt / this)^2, dt the frames carried: the error of a carried pose
+    grows with dt, and a fixed window of recent observations carried stale ones
+    across a gap (f593601d: a tank seen in frames 0-33 and 59, fused 23.8 mm off from
+    the 8 observations before 59, 8.8 mm so; older ones, many, would outvote the new
+    in the trimming's median; docs/map.md)."""
     merge_duplicates: bool = True
     """At output, merge same-class tracks closer than ``merge_gate_scale`` gates that
     were never seen in the same frame (a track split by a bad early estimate)."""
@@ -284,14 +292,20 @@ class Track:
     def _estimate(self, cfg: FusionConfig) -> MapObject:
         mot = self.motion(cfg)
         # parameters from all observations (the object's size does not change); a
-        # moving track's pose from its recent ones carried to its last frame
+        # moving track's pose from all of them carried to its last frame, the ones
+        # carried farther weighted down (FusionConfig.carry_frames)
         names = list(self.observations[0].params)
         p_mean, p_std = self._params(names, cfg)
         fused = dict(zip(names, map(float, p_mean), strict=True))
-        obs = self.observations[-cfg.window:] if mot is not None else self.observations
+        last = self.observations[-1].frame
+        obs = self.observations
+        if mot is not None:
+            obs = [o for o in obs if last - o.frame <= 3 * cfg.carry_frames]
         obs = [self._rebased(o, fused) for o in obs]
         w = np.array([o.weight for o in obs])
-        last = self.observations[-1].frame
+        if mot is not None:
+            dt = last - np.array([o.frame for o in obs], dtype=np.float64)
+            w = w / (1.0 + (dt / cfg.carry_frames) ** 2)
         syms = get_template(self.class_name).symmetries
         tr, Rs = self._carried(obs, last, mot, syms)
         t_mean, t_std, _ = robust_mean(tr, w, cfg.trim_mads, cfg.trim_floor_m)
