@@ -109,31 +109,30 @@ def test_moving_object_is_tracked_not_duplicated():
     assert np.linalg.norm(o.T_world_obj[:3, 3] - last) < 0.01
 
 
-@pytest.mark.parametrize("carry_frames", [8.0, 1e9])
-def test_a_moving_object_seen_again_after_a_gap_is_reported_where_it_was_last_seen(
-        carry_frames):
+def _gap_error(cfg: FusionConfig) -> float:
     """Seen in frames 0-33, the last 6 of them 8 cm off (the object leaving the view),
-    then once in frame 60: the pose is carried to frame 60.  With the frames carried
-    weighted down by 1 + (dt / carry_frames)^2, and those older than 3 carry_frames
-    left out, it lands near the last observation; a huge carry_frames keeps every
-    observation at its weight, and the stale ones pull it off (as the fixed window of
-    the last 8 observations did before)."""
+    then once in frame 60: the fused position's error at frame 60, metres."""
     rng = np.random.default_rng(7)
-    fusion = ObjectFusion(FusionConfig(carry_frames=carry_frames))
+    fusion = ObjectFusion(cfg)
     v = np.array([0.0002, 0.0012, 0.0028])  # metres per frame, f593601's tank
     start = np.array([0.4, 0.08, 1.6])
     for f in [*range(34), 60]:
         T = S.pose(start + f * v)
-        off = np.array([0.05, 0.06, 0.0]) if 28 <= f <= 33 else 0.0
-        T[:3, 3] += off
+        if 28 <= f <= 33:
+            T[:3, 3] += [0.05, 0.06, 0.0]
         fusion.update(f, [S.estimate("fuel_tank", _noisy(rng, T, 0.005, 1.0))])
     (o,) = fusion.objects()
     assert o.moving and o.last_frame == 60
-    err = np.linalg.norm(o.T_world_obj[:3, 3] - (start + 60 * v))
-    if carry_frames < 100:
-        assert err < 0.02, err
-    else:
-        assert err > 0.03, err  # the window's failure, kept as the case's witness
+    return float(np.linalg.norm(o.T_world_obj[:3, 3] - (start + 60 * v)))
+
+
+def test_a_moving_object_seen_again_after_a_gap_is_reported_where_it_was_last_seen():
+    """The observations carried farther are weighted down by 1 + (dt / carry_frames)^2
+    and those older than 3 carry_frames left out, so the stale ones before the gap do
+    not pull the pose off; with every observation at its weight (a huge carry_frames,
+    as with the fixed window of the last 8 before) they do."""
+    assert _gap_error(FusionConfig()) < 0.02
+    assert _gap_error(FusionConfig(carry_frames=1e9)) > 0.03
 
 
 def test_still_object_with_noise_is_not_moving():

@@ -292,7 +292,7 @@ class Track:
     def _estimate(self, cfg: FusionConfig) -> MapObject:
         mot = self.motion(cfg)
         # parameters from all observations (the object's size does not change); a
-        # moving track's pose from all of them carried to its last frame, the ones
+        # moving track's pose from its recent ones carried to its last frame, the ones
         # carried farther weighted down (FusionConfig.carry_frames)
         names = list(self.observations[0].params)
         p_mean, p_std = self._params(names, cfg)
