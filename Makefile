@@ -51,6 +51,8 @@ eval-map: $(STAMP)
 # on three fixed at the eleventh's (93401-93403), blocks map-f393401 ..., and on
 # three fixed later in it (93501-93503), blocks map-f493501 ..., and on three fixed
 # at the twelfth's start (93601-93603), blocks map-f593601 ...; about 5 minutes each.
+# SET=fresh6 (93701-93703, fixed at the thirteenth's end) is
+# held out: run it once, on a final code, with `SET=fresh6 bash scripts/eval_map.sh`.
 eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh bash scripts/eval_map.sh

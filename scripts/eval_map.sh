@@ -46,6 +46,14 @@
 #   f593601   seed 93601, 60 frames, one moving object
 #   f593602   seed 93602, 60 frames
 #   f593603   seed 93603, 60 frames, one moving object
+# (the thirteenth session then changed how moving tracks are reported on what it saw
+# there, so they are development data for that too)
+# SET=fresh6: three more, fixed at the thirteenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f693NN);
+# develop nothing on them:
+#   f693701   seed 93701, 60 frames, one moving object
+#   f693702   seed 93702, 60 frames
+#   f693703   seed 93703, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -65,10 +73,12 @@ elif [ "$SET" = fresh4 ]; then
   RUNS=$'f493501 93501 60 1\nf493502 93502 60 0\nf493503 93503 60 1'
 elif [ "$SET" = fresh5 ]; then
   RUNS=$'f593601 93601 60 1\nf593602 93602 60 0\nf593603 93603 60 1'
+elif [ "$SET" = fresh6 ]; then
+  RUNS=$'f693701 93701 60 1\nf693702 93702 60 0\nf693703 93703 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4 or fresh5, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5 or fresh6, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
