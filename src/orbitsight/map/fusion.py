@@ -298,10 +298,8 @@ class Track:
         p_mean, p_std = self._params(names, cfg)
         fused = dict(zip(names, map(float, p_mean), strict=True))
         last = self.observations[-1].frame
-        obs = self.observations
-        if mot is not None:
-            obs = [o for o in obs if last - o.frame <= 3 * cfg.carry_frames]
-        obs = [self._rebased(o, fused) for o in obs]
+        obs = [self._rebased(o, fused) for o in self.observations
+               if mot is None or last - o.frame <= 3 * cfg.carry_frames]
         w = np.array([o.weight for o in obs])
         if mot is not None:
             dt = last - np.array([o.frame for o in obs], dtype=np.float64)
