@@ -8,7 +8,7 @@ import scenes as S
 
 from orbitsight.catalog import get_template
 from orbitsight.fit import FitConfig, Skip, fit_object
-from orbitsight.fit.cloud import hypothesis_cost
+from orbitsight.fit.cloud import cloud_hypotheses, hypothesis_cost
 from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.structures import LiftedKeypoints, RefinedObject
 
@@ -67,6 +67,23 @@ def test_cloud_only_fit_on_exact_depth(cls, seed, n, tol_m):
         rot = min(rot, S.rotation_error_deg(cls, half, T[:3, :3]))
     trans = float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
     assert rot < 3.0 and trans < tol_m, (rot, trans)
+
+
+def test_the_starts_are_distinct_poses_under_the_class_symmetry():
+    """The dish's 24 signed permutations of its cloud's axes are 6 boresights, 4 times
+    each at one score.  The 4 starts a cloud-only fit refines used to be 4 copies of the
+    best: map92003d's dish, seen from behind with the feed tip alone, got one start 12
+    degrees off and was placed 130 mm off in 47 of 56 frames (D 19 % large)."""
+    _, lifted, refined, params, _ = _inputs("antenna_dish", 1)
+    none = np.zeros(len(lifted.valid), bool)
+    starts = cloud_hypotheses("antenna_dish", params, refined.points_cam, lifted.points_cam,
+                              none, keep=4)
+    assert len(starts) == 4
+    for i, (Ra, ta) in enumerate(starts):
+        for Rb, tb in starts[:i]:
+            same_axis = float(abs(Ra[:, 2] @ Rb[:, 2])) > np.cos(np.radians(1.0)) \
+                and float(Ra[:, 2] @ Rb[:, 2]) > 0
+            assert not (same_axis and np.linalg.norm(ta - tb) < 1e-3), (Ra, Rb)
 
 
 def test_cloud_only_off_gives_the_old_skip():

@@ -17,6 +17,7 @@ from itertools import permutations
 import numpy as np
 
 from orbitsight.catalog import get_template
+from orbitsight.eval.pose_error import rotation_error_deg
 from orbitsight.fit.joint import JointConfig, _robust, robust_cost
 
 
@@ -101,7 +102,24 @@ def cloud_hypotheses(
                                kp_scale_m, kp_weight, kp_ray_only)
         scored.append((cost, R, t))
     scored.sort(key=lambda s: s[0])
-    return [(R, t) for _, R, t in scored[:keep]]
+    kept: list[tuple[float, np.ndarray, np.ndarray]] = []
+    for h in scored:
+        if not any(_same_pose(h, k, tpl.symmetries) for k in kept):
+            kept.append(h)
+        if len(kept) == keep:
+            break
+    return [(R, t) for _, R, t in kept]
+
+
+def _same_pose(a: tuple, b: tuple, symmetries, deg: float = 1.0, m: float = 1e-3,
+               rel_cost: float = 1e-6) -> bool:
+    """Two scored hypotheses (cost, R, t) that are one pose under the class's symmetries
+    at the same score: the dish's 24 signed permutations are 6 boresights, 4 times each,
+    and 4 such copies used to fill every start a cloud-only fit refines."""
+    (ca, Ra, ta), (cb, Rb, tb) = a, b
+    return (abs(ca - cb) <= rel_cost * max(abs(ca), abs(cb), 1e-12)
+            and float(np.linalg.norm(ta - tb)) <= m
+            and rotation_error_deg(Ra, Rb, symmetries) <= deg)
 
 
 def hypothesis_cost(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],
