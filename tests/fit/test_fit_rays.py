@@ -1,5 +1,6 @@
 """Keypoints seen in 2-D without depth: their rays in ``refine.lift`` and as
-constraints across the ray in ``fit.joint`` and ``fit.object``."""
+constraints across the ray in ``fit.joint`` and ``fit.object``; and what
+``FitConfig.for_depth`` changes per depth source."""
 
 from __future__ import annotations
 
@@ -174,3 +175,34 @@ def test_a_fuel_tank_seen_with_two_keypoints_is_placed_with_either_depth(n, dept
     assert est.extra["cloud_only"] and est.extra["rays_used"] == 2 - n
     rot = S.rotation_error_deg("fuel_tank", est.T_cam_obj[:3, :3], T[:3, :3])
     assert rot < 1.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.003
+
+
+def _pushed_across(lifted: LiftedKeypoints, m: float, seed: int = 0) -> LiftedKeypoints:
+    """Every lifted keypoint moved ``m`` across its ray, in a random direction."""
+    rng = np.random.default_rng(seed)
+    pts = lifted.points_cam.copy()
+    for j in np.flatnonzero(lifted.valid):
+        u = pts[j] / np.linalg.norm(pts[j])
+        d = rng.normal(size=3)
+        d -= (d @ u) * u
+        pts[j] += m * d / np.linalg.norm(d)
+    return LiftedKeypoints(pts, lifted.valid, lifted.weight)
+
+
+@pytest.mark.parametrize(("cls", "max_mm"), [("oru_box", 6.0), ("handrail", 12.0)])
+def test_with_sensor_depth_the_cloud_outweighs_keypoints_lifted_off(cls, max_mm):
+    """A sensor's cloud fixes the surface; keypoints lifted 15 mm off across their rays
+    (2-D noise, or the depth of a surface behind a thin part) must not turn the fit
+    off it as they do at the stereo weight (FitConfig.keypoint_weight_sensor)."""
+    det, _, lifted, refined, _, T = _inputs(cls, 0)
+    off = _pushed_across(lifted, 0.015)
+    errors = []
+    for kw in (None, FitConfig().keypoint_weight_sensor):
+        est = fit_object(det, off, refined, EYE,
+                         FitConfig(keypoint_weight_sensor=kw).for_depth("sensor"))
+        assert not isinstance(est, Skip), est
+        errors.append((S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]),
+                       1e3 * float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))))
+    (rot_1, _), (rot, mm) = errors
+    assert rot < 1.5 and mm < max_mm, errors
+    assert rot_1 > 2.0, errors  # the input does test the weight

@@ -143,11 +143,24 @@ class FitConfig:
     plane noise (docs/map.md).  With 8 mm alone, stereo's scatter on the hull put
     under half of the points near the plane on it, and the surface was refused."""
 
+    keypoint_weight_sensor: float | None = 0.2
+    """``JointConfig.keypoint_weight`` with sensor (RGB-D) depth; None: the same as
+    with stereo.  A sensor's cloud fixes a surface to a millimetre, and the lifted
+    keypoints (2-px noise, and the depth of the surface around them: a dish's feed tip
+    reads the dish behind it) then pull the fit off it: at weight 1 the keypoints
+    weigh as much as all the points (ho93103d's dish, seen with its feed tip alone,
+    sat 18 mm to the side at 500 times the true pose's point cost).  Chosen on the
+    dev map recordings (docs/fitting.md section 5); with stereo the points are the
+    noisier measurement and weight 0.3 was worse on 2 of the 5 dev recordings."""
+
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
         cfg = self
         if source == "sensor" and self.cloud_only_sensor is not None:
             cfg = replace(cfg, cloud_only=self.cloud_only_sensor)
+        if source == "sensor" and self.keypoint_weight_sensor is not None:
+            cfg = replace(cfg, joint=replace(cfg.joint,
+                                             keypoint_weight=self.keypoint_weight_sensor))
         if source == "stereo" and cfg.support is not None:
             cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2))
         return cfg
