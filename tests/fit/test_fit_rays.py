@@ -189,20 +189,23 @@ def _pushed_across(lifted: LiftedKeypoints, m: float, seed: int = 0) -> LiftedKe
     return LiftedKeypoints(pts, lifted.valid, lifted.weight)
 
 
-@pytest.mark.parametrize(("cls", "max_mm"), [("oru_box", 6.0), ("handrail", 12.0)])
-def test_with_sensor_depth_the_cloud_outweighs_keypoints_lifted_off(cls, max_mm):
+def test_with_sensor_depth_the_cloud_outweighs_keypoints_lifted_off():
     """A sensor's cloud fixes the surface; keypoints lifted 15 mm off across their rays
-    (2-D noise, or the depth of a surface behind a thin part) must not turn the fit
-    off it as they do at the stereo weight (FitConfig.keypoint_weight_sensor)."""
-    det, _, lifted, refined, _, T = _inputs(cls, 0)
+    (2-D noise, or the depth of a surface behind a thin part) must not turn a box off
+    it as they do at the stereo weight (FitConfig.keypoint_weights_sensor)."""
+    det, _, lifted, refined, _, T = _inputs("oru_box", 0)
     off = _pushed_across(lifted, 0.015)
     errors = []
-    for kw in (None, FitConfig().keypoint_weight_sensor):
+    for weights in ((), FitConfig().keypoint_weights_sensor):
         est = fit_object(det, off, refined, EYE,
-                         FitConfig(keypoint_weight_sensor=kw).for_depth("sensor"))
+                         FitConfig(keypoint_weights_sensor=weights).for_depth("sensor"))
         assert not isinstance(est, Skip), est
-        errors.append((S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], T[:3, :3]),
+        errors.append((S.rotation_error_deg("oru_box", est.T_cam_obj[:3, :3], T[:3, :3]),
                        1e3 * float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))))
     (rot_1, _), (rot, mm) = errors
-    assert rot < 1.5 and mm < max_mm, errors
+    assert rot < 1.0 and mm < 6.0, errors
     assert rot_1 > 2.0, errors  # the input does test the weight
+    # the tank and the rail keep weight 1: keypoints at their ends give C and S
+    weights = dict(FitConfig().for_depth("sensor").keypoint_weights)
+    assert "fuel_tank" not in weights and "handrail" not in weights
+    assert FitConfig().for_depth("stereo").keypoint_weights == ()

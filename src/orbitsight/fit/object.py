@@ -143,24 +143,29 @@ class FitConfig:
     plane noise (docs/map.md).  With 8 mm alone, stereo's scatter on the hull put
     under half of the points near the plane on it, and the surface was refused."""
 
-    keypoint_weight_sensor: float | None = 0.2
-    """``JointConfig.keypoint_weight`` with sensor (RGB-D) depth; None: the same as
-    with stereo.  A sensor's cloud fixes a surface to a millimetre, and the lifted
-    keypoints (2-px noise, and the depth of the surface around them: a dish's feed tip
-    reads the dish behind it) then pull the fit off it: at weight 1 the keypoints
-    weigh as much as all the points (ho93103d's dish, seen with its feed tip alone,
-    sat 18 mm to the side at 500 times the true pose's point cost).  Chosen on the
-    dev map recordings (docs/fitting.md section 5); with stereo the points are the
-    noisier measurement and weight 0.3 was worse on 2 of the 5 dev recordings."""
+    keypoint_weights: tuple[tuple[str, float], ...] = ()
+    """(class, weight) pairs: ``JointConfig.keypoint_weight`` for those classes (the
+    others keep ``joint.keypoint_weight``); ``for_depth`` sets them per depth source."""
+    keypoint_weights_sensor: tuple[tuple[str, float], ...] = tuple(
+        (c, 0.2) for c in ("oru_box", "solar_panel", "grapple_fixture", "antenna_dish"))
+    """``keypoint_weights`` with sensor (RGB-D) depth.  A sensor's cloud fixes a surface
+    to a millimetre, and lifted keypoints (2-px noise, and the depth of the surface
+    around them: a dish's feed tip reads the dish behind it) then pull the fit off it:
+    at weight 1 the keypoints weigh as much as all the points (ho93103d's dish, seen
+    with its feed tip alone, sat 18 mm to the side at 500 times the true pose's point
+    cost).  Not for the fuel tank and the handrail: their length C and height S come
+    from keypoints at ends the cloud rarely shows (the tank's domes, the rail's feet),
+    and at 0.2 their fused sizes were biased (map40hd's tanks 0.37 -> 1.04 % and 1.72 ->
+    4.96 %).  Chosen on the dev map recordings (docs/fitting.md section 5); with stereo
+    the points are the noisier measurement and every class keeps weight 1."""
 
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
         cfg = self
         if source == "sensor" and self.cloud_only_sensor is not None:
             cfg = replace(cfg, cloud_only=self.cloud_only_sensor)
-        if source == "sensor" and self.keypoint_weight_sensor is not None:
-            cfg = replace(cfg, joint=replace(cfg.joint,
-                                             keypoint_weight=self.keypoint_weight_sensor))
+        if source == "sensor":
+            cfg = replace(cfg, keypoint_weights=self.keypoint_weights_sensor)
         if source == "stereo" and cfg.support is not None:
             cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2))
         return cfg
@@ -202,6 +207,9 @@ def fit_object(
         return Skip(f"unknown class {det.class_name!r}", index)
     if not np.asarray(det.mask).any():
         return Skip("empty mask", index)
+    kp_group = dict(cfg.keypoint_weights).get(tpl.name)
+    if kp_group is not None:
+        cfg = replace(cfg, joint=replace(cfg.joint, keypoint_weight=kp_group))
     pts = np.asarray(refined.points_cam, np.float64).reshape(-1, 3)
     pts = finite_rows(pts)
     if len(pts) == 0:
