@@ -111,6 +111,21 @@ def cloud_hypotheses(
     return [(R, t) for _, R, t in kept]
 
 
+def tilted_starts(class_name: str, params: dict[str, float], R: np.ndarray,
+                  cloud_centroid: np.ndarray, deg: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Four starts with the object's z axis (a continuous symmetry's axis) turned by
+    ``deg`` towards +-x and +-y of R, each placed by ``visible_translation``: a dish seen
+    from behind has its cloud's axes tilted by its boom, and from a start 7 degrees
+    off the brief fit stays in a basin 7-12 degrees off with D too large."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for axis in (R[:, 0], -R[:, 0], R[:, 1], -R[:, 1]):
+        Rt = Rotation.from_rotvec(np.radians(deg) * axis).as_matrix() @ R
+        out.append((Rt, visible_translation(class_name, params, Rt, cloud_centroid)))
+    return out
+
+
 def _same_pose(a: tuple, b: tuple, symmetries, deg: float = 1.0, m: float = 1e-3,
                rel_cost: float = 1e-6) -> bool:
     """Two scored hypotheses (cost, R, t) that are one pose under the class's symmetries

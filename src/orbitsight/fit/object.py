@@ -19,6 +19,7 @@ from orbitsight.fit.cloud import (
     extent_mask,
     extents_from_cloud,
     hypothesis_cost,
+    tilted_starts,
 )
 from orbitsight.fit.joint import (
     JointConfig,
@@ -125,6 +126,9 @@ class FitConfig:
     fits (a fit itself uses ``joint.max_points``)."""
     cloud_starts: int = 4
     """Cloud-only fit: best-scored PCA hypotheses refined briefly."""
+    cloud_tilt_deg: float = 10.0
+    """A class with a continuous symmetry (the dish) also starts from the best start's
+    axis tilted by this much four ways (``fit.cloud.tilted_starts``); 0: off."""
     cloud_start_max_nfev: int = 10
     """Residual evaluations per scale of each brief refinement."""
     cloud_coarse_scales_m: tuple[float, ...] = (0.03,)
@@ -432,6 +436,9 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     starts = cloud_hypotheses(tpl.name, params, pts, obs_r, valid_r, score,
                               keep=max(cfg.cloud_starts, 1), kp_ray_only=only,
                               score_points=scored)
+    if cfg.cloud_tilt_deg > 0 and any(s.kind == "continuous" for s in tpl.symmetries):
+        starts += tilted_starts(tpl.name, params, starts[0][0], pts.mean(axis=0),
+                                cfg.cloud_tilt_deg)
     quick = replace(cfg.joint, max_nfev=cfg.cloud_start_max_nfev,
                     coarse_sdf_scales_m=cfg.cloud_coarse_scales_m)
     from_cloud = cloud_param_mask(tpl.name)
