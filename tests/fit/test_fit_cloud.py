@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scenes as S
@@ -86,17 +88,17 @@ def test_the_starts_are_distinct_poses_under_the_class_symmetry():
             assert not (same_axis and np.linalg.norm(ta - tb) < 1e-3), (Ra, Rb)
 
 
-@pytest.mark.parametrize("seed", [2, 3])
+@pytest.mark.parametrize("seed", [2, 4])
 def test_a_dish_also_starts_from_its_axis_tilted(seed):
     """The dish's cloud tilts its principal axes (the boom, the feed), and from a start a
-    few degrees off the brief fits stay in a basin beside the truth (map92003d's dish 3:
-    21 of 60 frames 80-120 mm off with sensor depth).  Seeds 2 and 3 with the feed tip
-    alone: 17 and 28 mm off without the tilted starts (FitConfig.cloud_tilt_deg)."""
+    few degrees off the brief fits stay in a basin beside the truth.  Seeds 2 and 4
+    without keypoints: 18 and 24 mm off without the tilted starts
+    (FitConfig.cloud_tilt_deg)."""
     det, lifted, refined, _, T = _inputs("antenna_dish", seed)
-    tip = _keep(lifted, 1)
+    none = _keep(lifted, 0)
     errors = []
     for tilt in (0.0, FitConfig().cloud_tilt_deg):
-        est = fit_object(det, tip, refined, EYE, FitConfig(cloud_tilt_deg=tilt).for_depth("sensor"))
+        est = fit_object(det, none, refined, EYE, replace(CLOUD, cloud_tilt_deg=tilt))
         assert not isinstance(est, Skip), est
         errors.append(1e3 * float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3])))
     assert errors[1] < 5.0 and errors[0] > 10.0, errors

@@ -189,14 +189,16 @@ def _pushed_across(lifted: LiftedKeypoints, m: float, seed: int = 0) -> LiftedKe
     return LiftedKeypoints(pts, lifted.valid, lifted.weight)
 
 
-def test_with_sensor_depth_the_cloud_outweighs_keypoints_lifted_off():
-    """A sensor's cloud fixes the surface; keypoints lifted 15 mm off across their rays
-    (2-D noise, or the depth of a surface behind a thin part) must not turn a box off
-    it as they do at the stereo weight (FitConfig.keypoint_weights_sensor)."""
+def test_a_class_keypoint_weight_for_sensor_depth_lets_the_cloud_outweigh_keypoints():
+    """``FitConfig.keypoint_weights_sensor``: with a sensor's exact cloud, keypoints lifted
+    15 mm off across their rays (2-D noise, or the depth of a surface behind a thin
+    part) turn a box off it at weight 1, and not at 0.2 (off by default: measured in
+    docs/fitting.md section 5)."""
     det, _, lifted, refined, _, T = _inputs("oru_box", 0)
     off = _pushed_across(lifted, 0.015)
+    assert FitConfig().for_depth("sensor").keypoint_weights == ()
     errors = []
-    for weights in ((), FitConfig().keypoint_weights_sensor):
+    for weights in ((), (("oru_box", 0.2),)):
         est = fit_object(det, off, refined, EYE,
                          FitConfig(keypoint_weights_sensor=weights).for_depth("sensor"))
         assert not isinstance(est, Skip), est
@@ -204,8 +206,6 @@ def test_with_sensor_depth_the_cloud_outweighs_keypoints_lifted_off():
                        1e3 * float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))))
     (rot_1, _), (rot, mm) = errors
     assert rot < 1.0 and mm < 6.0, errors
-    assert rot_1 > 2.0, errors  # the input does test the weight
-    # the tank and the rail keep weight 1: keypoints at their ends give C and S
-    weights = dict(FitConfig().for_depth("sensor").keypoint_weights)
-    assert "fuel_tank" not in weights and "handrail" not in weights
-    assert FitConfig().for_depth("stereo").keypoint_weights == ()
+    assert rot_1 > 2.0, errors  # at weight 1 the keypoints do turn it
+    stereo = FitConfig(keypoint_weights_sensor=(("oru_box", 0.2),)).for_depth("stereo")
+    assert stereo.keypoint_weights == ()

@@ -150,18 +150,15 @@ class FitConfig:
     keypoint_weights: tuple[tuple[str, float], ...] = ()
     """(class, weight) pairs: ``JointConfig.keypoint_weight`` for those classes (the
     others keep ``joint.keypoint_weight``); ``for_depth`` sets them per depth source."""
-    keypoint_weights_sensor: tuple[tuple[str, float], ...] = tuple(
-        (c, 0.2) for c in ("oru_box", "solar_panel", "grapple_fixture", "antenna_dish"))
-    """``keypoint_weights`` with sensor (RGB-D) depth.  A sensor's cloud fixes a surface
-    to a millimetre, and lifted keypoints (2-px noise, and the depth of the surface
-    around them: a dish's feed tip reads the dish behind it) then pull the fit off it:
-    at weight 1 the keypoints weigh as much as all the points (ho93103d's dish, seen
-    with its feed tip alone, sat 18 mm to the side at 500 times the true pose's point
-    cost).  Not for the fuel tank and the handrail: their length C and height S come
-    from keypoints at ends the cloud rarely shows (the tank's domes, the rail's feet),
-    and at 0.2 their fused sizes were biased (map40hd's tanks 0.37 -> 1.04 % and 1.72 ->
-    4.96 %).  Chosen on the dev map recordings (docs/fitting.md section 5); with stereo
-    the points are the noisier measurement and every class keeps weight 1."""
+    keypoint_weights_sensor: tuple[tuple[str, float], ...] = ()
+    """``keypoint_weights`` with sensor (RGB-D) depth; empty (every class at
+    ``joint.keypoint_weight``) by default.  A sensor's cloud fixes a surface to a
+    millimetre, and lifted keypoints (2-px noise, the depth of the surface around them)
+    can pull a fit off it.  Weight 0.2 for boxes, panels, grapple fixtures and dishes
+    was measured (docs/fitting.md section 5): better single frames on every dev
+    recording, but on the held-out sets a box whose cloud took in points of the
+    surface behind it grew its H by 15 cm in every frame (f293303d, 4.5 -> 49.8 mm),
+    where its 8 keypoints had held it; so it is not the default."""
 
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
