@@ -49,11 +49,17 @@
 # (the thirteenth session then changed how moving tracks are reported on what it saw
 # there, so they are development data for that too)
 # SET=fresh6: three more, fixed at the thirteenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f693NN);
-# develop nothing on them:
+# generated, and run once on the fourteenth session's final code (blocks map-f693NN);
+# from then on they are no longer held out:
 #   f693701   seed 93701, 60 frames, one moving object
 #   f693702   seed 93702, 60 frames
 #   f693703   seed 93703, 60 frames, one moving object
+# SET=fresh7: three more, fixed at the fourteenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f793NN);
+# develop nothing on them:
+#   f793801   seed 93801, 60 frames, one moving object
+#   f793802   seed 93802, 60 frames
+#   f793803   seed 93803, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -75,10 +81,12 @@ elif [ "$SET" = fresh5 ]; then
   RUNS=$'f593601 93601 60 1\nf593602 93602 60 0\nf593603 93603 60 1'
 elif [ "$SET" = fresh6 ]; then
   RUNS=$'f693701 93701 60 1\nf693702 93702 60 0\nf693703 93703 60 1'
+elif [ "$SET" = fresh7 ]; then
+  RUNS=$'f793801 93801 60 1\nf793802 93802 60 0\nf793803 93803 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5 or fresh6, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6 or fresh7, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
