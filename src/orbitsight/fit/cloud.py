@@ -15,6 +15,7 @@ from functools import lru_cache
 from itertools import permutations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
 from orbitsight.eval.pose_error import rotation_error_deg
@@ -117,8 +118,6 @@ def tilted_starts(class_name: str, params: dict[str, float], R: np.ndarray,
     ``deg`` towards +-x and +-y of R, each placed by ``visible_translation``: a dish seen
     from behind has its cloud's axes tilted by its boom, and from a start 7 degrees
     off the brief fit stays in a basin 7-12 degrees off with D too large."""
-    from scipy.spatial.transform import Rotation
-
     out = []
     for axis in (R[:, 0], -R[:, 0], R[:, 1], -R[:, 1]):
         Rt = Rotation.from_rotvec(np.radians(deg) * axis).as_matrix() @ R
