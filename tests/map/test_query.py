@@ -8,8 +8,14 @@ import trimesh
 from map_fixtures import all_classes_map, box_obstacle, hull_obstacle, map_object, pose
 
 from orbitsight.map.lod import MapGeometryError, object_mesh_world, obstacle_mesh_world
-from orbitsight.map.query import MapQuery, distance_to_point, swept_sphere_distance
+from orbitsight.map.query import (
+    OCCUPIED_ID,
+    MapQuery,
+    distance_to_point,
+    swept_sphere_distance,
+)
 from orbitsight.map.types import SceneMap
+from orbitsight.map.voxel import VoxelConfig, VoxelMap
 
 TOL = {"mesh": 6e-4, "exact": 1e-9, "swept": 1e-4}
 """Analytic distance vs the tessellated meshes (inscribed cylinders, cones and icospheres
@@ -166,3 +172,49 @@ def test_hull_obstacle_alone_matches_brute_force():
     out = d > 0
     np.testing.assert_allclose(d[out], ref[out], atol=TOL["exact"])
     np.testing.assert_allclose(-d[~out], ref[~out], atol=TOL["exact"])  # convex: exact inside
+
+
+def _occupied_wall() -> VoxelMap:
+    """A voxel map that saw a wall 1.2 m ahead twice (sensor depth, camera at the origin)."""
+    import synthetic as S
+
+    depth, _ = S.depth_frame(S.plane_hits(S.rays(), [0.3, 0, -1], [0, 0, 1.2]))
+    vm = VoxelMap(VoxelConfig(pixel_step=4))
+    for _ in range(2):
+        vm.integrate(depth.points_cam, np.eye(4))
+    return vm
+
+
+def brute_voxel_distance(centres: np.ndarray, h: float, points: np.ndarray) -> np.ndarray:
+    """(N,) exact signed distance to the union of cubes (outside), every cube tried."""
+    q = np.abs(points[:, None, :] - centres[None]) - h
+    d = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+    return d.min(axis=1)
+
+
+def test_occupancy_adds_the_voxels_at_their_distance_never_above_it():
+    vm = _occupied_wall()
+    centres, h = vm.occupied_points(), vm.cfg.voxel_m / 2
+    assert len(centres) > 50
+    q = MapQuery(SceneMap(1, [], [], free_space=vm), occupancy=True)
+    rng = np.random.default_rng(3)
+    near = centres[rng.integers(len(centres), size=300)] + rng.normal(size=(300, 3)) * 0.03
+    far = rng.uniform([-1.0, -1.0, -0.5], [1.0, 1.0, 0.8], size=(300, 3))
+    for pts in (near, far):
+        d, ids = q.nearest(pts)
+        ref = brute_voxel_distance(centres, h, pts)
+        assert np.all(d <= ref + 1e-12)  # never claims more clearance than there is
+        assert np.all(d >= ref - (np.sqrt(3) - 1) * h - 1e-12)
+        assert set(ids.tolist()) == {OCCUPIED_ID}
+    d = q.distance(near)
+    ref = brute_voxel_distance(centres, h, near)
+    assert np.mean(np.abs(d - ref) < 1e-12) > 0.95  # exact next to the voxels
+    # a sphere swept through the wall hits it; without occupancy the map is empty
+    hit = q.swept_sphere((0.0, 0.0, 0.0), (0.0, 0.0, 3.0), 0.05)
+    assert hit.clearance < 0 and abs(hit.point_world[2] - 1.2) < 0.1
+    assert MapQuery(SceneMap(1, [], [], free_space=vm)).distance(near).min() == np.inf
+
+
+def test_occupancy_without_a_voxel_map_is_a_clear_error(scene):
+    with pytest.raises(MapGeometryError, match="occupancy=True needs the map's voxel map"):
+        MapQuery(scene, occupancy=True)

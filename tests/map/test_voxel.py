@@ -64,3 +64,22 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match=r"T_world_cam must be \(4, 4\)"):
         vm.integrate(np.zeros((4, 4, 3)), np.eye(3))
     assert vm.is_free(np.zeros((2, 3))).tolist() == [False, False]  # nothing observed yet
+
+
+def test_a_placed_target_only_carves_one_stage_4_skipped_occupies_its_voxels():
+    from orbitsight.map.builder import MapBuilder, MapConfig
+
+    left, right = [-0.45, 0.0, 1.5], [0.45, 0.0, 1.5]
+    depth, idx = S.depth_frame(S.plane_hits(R, [0, 0, -1], [0, 0, 2.5]),
+                               S.sphere_hits(R, left, 0.25), S.sphere_hits(R, right, 0.25))
+    builder = MapBuilder(S.K, S.DIST, MapConfig(find_obstacles=False,
+                                                voxel=VoxelConfig(pixel_step=2)))
+    placed = S.estimate("fuel_tank", S.pose(left), detection=0)  # detection 1 was skipped
+    for f in range(2):
+        builder.update(f, np.eye(4), depth, [idx == 1, idx == 2], [1.0, 1.0], [placed])
+    occ = builder.scene().free_space.occupied_points()
+    on_left = np.abs(np.linalg.norm(occ - left, axis=1) - 0.25) < 0.05
+    on_right = np.abs(np.linalg.norm(occ - right, axis=1) - 0.25) < 0.05
+    assert not on_left.any()  # its model stands for it
+    assert on_right.sum() > 20  # nothing else in the map does
+    assert (np.abs(occ[:, 2] - 2.5) < 0.03).sum() > 100  # the wall behind

@@ -3,7 +3,11 @@
 Order within a frame: the frame's object estimates are fused first (so its own
 targets explain their depth), then the residual layer gives obstacle clusters;
 the frame's depth carves the obstacle map (points it sees through are gone) and
-the clusters join it; then the depth goes into the voxel map.
+the clusters join it; then the depth goes into the voxel map, where the pixels of
+the placed targets only carve free space (their models stand for them) and every
+other pixel with depth, a detection stage 4 skipped included, marks its voxel
+occupied: a target that could not be placed is still something a planner must not
+hit.
 """
 
 from __future__ import annotations
@@ -93,9 +97,12 @@ class MapBuilder:
         t2 = time.perf_counter()
         timing["obstacles"] = (t2 - t1) * 1e3
         if self.voxels is not None:
+            # a placed target is in the map as its replacing model, so its pixels only
+            # carve; one stage 4 skipped is in the map only as what its depth hits
             no_hit = np.zeros(depth.depth.shape, bool)
-            for m in target_masks:
-                no_hit |= m
+            for i in {e.detection for e in estimates}:
+                if 0 <= i < len(target_masks):
+                    no_hit |= target_masks[i]
             self.voxels.integrate(depth.points_cam, T_world_cam, no_hit)
         timing["voxel"] = (time.perf_counter() - t2) * 1e3
         self.frames += 1

@@ -1,6 +1,6 @@
 """Distance queries for trajectory planners: point distance and swept-sphere clearance.
 
-    q = MapQuery(scene_map, lod=2)
+    q = MapQuery(scene_map, lod=2)               # occupancy=True: the voxel map too
     d = q.distance(points_world)                 # (N,) metres, negative inside
     hit = q.swept_sphere(p0, p1, radius=0.05)    # hit.clearance, hit.point_world, hit.t
 
@@ -13,6 +13,16 @@ distance inside) or to their oriented box where the hull is missing.  Each is
 an interval [a, b] of the segment with distances d_a, d_b cannot come closer than
 (d_a + d_b - (b - a)) / 2, so intervals are split until none can beat the best
 sample by more than ``tol`` -- nothing thin is skipped, however long the segment.
+
+``occupancy=True`` adds the occupied voxels of the map's voxel map (cubes of
+``VoxelConfig.voxel_m``, 3 cm: the background structure, the obstacles, and the
+surfaces of detections stage 4 could not place, which are neither models nor
+obstacles), at the distance to their union: exact near them, elsewhere never
+above the exact one and at most 1.1 cm below it (``_Voxels``); ``nearest`` names
+them ``OCCUPIED_ID``.  Off by default: stereo depth's spill around a target's
+silhouette occupies voxels next to its model, so a grasp approach would see
+clutter that is not there.  The voxel map lives only in the ``SceneMap`` that
+``MapBuilder`` returns, not in scene.json.
 
 ``conservative=True`` subtracts each object's ``lod_margin`` (how far the full
 model sticks out of the coarse one): the coarse lod then never over-estimates the
@@ -43,6 +53,9 @@ DEFAULT_TOL = 1e-4
 
 MAX_EVALUATIONS = 2_000_000
 """Cap on distance evaluations of one swept-sphere query."""
+
+OCCUPIED_ID = 0
+"""The map id ``MapQuery.nearest`` gives an occupied voxel (map ids start at 1)."""
 
 _PAIRS_PER_CHUNK = 1_000_000
 """Point-triangle pairs evaluated at once (memory bound)."""
@@ -111,6 +124,34 @@ class _OrientedBox:
         return self.box.sdf((p - self.t) @ self.R)
 
 
+class _Voxels:
+    """Signed distance to the union of the occupied voxels (cubes of half-edge h),
+    from their ``K`` nearest centres: min(exact, d_K - h sqrt 3), where d_K is the
+    K-th centre's distance.  A cube past the K-th is at least d_K - h sqrt 3 away,
+    so this never exceeds the exact distance, equals it wherever the K nearest hold
+    the nearest cube (near a surface), falls short by at most (sqrt 3 - 1) h
+    elsewhere, and is 1-Lipschitz (a minimum of two such functions)."""
+
+    K = 8
+
+    def __init__(self, centres: np.ndarray, voxel_m: float):
+        from scipy.spatial import cKDTree
+
+        self.centres, self.h = np.asarray(centres, np.float64), 0.5 * float(voxel_m)
+        self.tree = cKDTree(self.centres)
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        k = min(self.K, len(self.centres))
+        dc, idx = self.tree.query(p, k=k)
+        dc, idx = dc.reshape(len(p), k), idx.reshape(len(p), k)
+        q = np.abs(p[:, None, :] - self.centres[idx]) - self.h
+        box = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+        best = box.min(axis=1)
+        if k < len(self.centres):
+            best = np.minimum(best, dc[:, -1] - self.h * np.sqrt(3.0))
+        return best
+
+
 class _PlacedModel:
     """Signed distance to a replacing model placed by T_world_obj."""
 
@@ -141,10 +182,20 @@ class SweptSphere:
 class MapQuery:
     """A map's geometry at one lod, cached for repeated distance queries."""
 
-    def __init__(self, scene: SceneMap, lod: int = 2, conservative: bool = False):
+    def __init__(self, scene: SceneMap, lod: int = 2, conservative: bool = False,
+                 occupancy: bool = False):
         self.lod = check_lod(lod)
         self.items: list = []
         self.ids: list[int] = []
+        if occupancy:
+            vox = scene.free_space
+            if vox is None:
+                raise MapGeometryError("occupancy=True needs the map's voxel map "
+                                       "(scene.free_space), and this map has none")
+            centres = vox.occupied_points()
+            if len(centres):
+                self.items.append(_Voxels(centres, vox.cfg.voxel_m))
+                self.ids.append(OCCUPIED_ID)
         for obj in scene.objects:
             model = object_model(obj, self.lod)
             stack = PrimitiveStack.from_primitives(p.primitive for p in model.parts)
@@ -222,12 +273,13 @@ class MapQuery:
         return SweptSphere(best_d - r, a + best_s * u, best_s / length, bound - r, evals)
 
 
-def distance_to_point(scene: SceneMap, points_world, lod: int = 2) -> np.ndarray:
+def distance_to_point(scene: SceneMap, points_world, lod: int = 2,
+                      occupancy: bool = False) -> np.ndarray:
     """(N,) signed distance (m, negative inside) from points (N, 3) to the map's surfaces."""
-    return MapQuery(scene, lod).distance(points_world)
+    return MapQuery(scene, lod, occupancy=occupancy).distance(points_world)
 
 
 def swept_sphere_distance(scene: SceneMap, p0, p1, radius: float, lod: int = 2,
-                          tol: float = DEFAULT_TOL) -> SweptSphere:
+                          tol: float = DEFAULT_TOL, occupancy: bool = False) -> SweptSphere:
     """Closest approach of a sphere moved along p0 -> p1; see ``MapQuery.swept_sphere``."""
-    return MapQuery(scene, lod).swept_sphere(p0, p1, radius, tol)
+    return MapQuery(scene, lod, occupancy=occupancy).swept_sphere(p0, p1, radius, tol)
