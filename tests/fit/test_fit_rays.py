@@ -14,7 +14,7 @@ from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.joint import refine_joint
 from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.refine.lift import keypoint_rays
-from orbitsight.structures import LiftedKeypoints
+from orbitsight.structures import LiftedKeypoints, RefinedObject
 
 EYE = np.eye(4)
 CLOUD = FitConfig(cloud_only=True, cloud_min_seen=0)  # the cloud alone may place it
@@ -146,19 +146,31 @@ def test_a_cloud_only_fit_needs_two_keypoints_seen():
     assert not isinstance(est, Skip)
 
 
-def test_sensor_depth_adds_the_antenna_dish_which_needs_one_keypoint_seen():
+@pytest.mark.parametrize("depth", ["stereo", "sensor"])
+def test_the_antenna_dish_needs_one_keypoint_seen_and_its_face_in_the_cloud(depth):
     det, _, lifted, refined, _, T = _inputs("antenna_dish", 1)
     one = _keep(lifted, 1, False)
-    assert fit_object(det, one, refined, EYE) == Skip("too few keypoints with depth (1 < 3)", 0)
-    sensor = FitConfig().for_depth("sensor")
-    assert FitConfig().for_depth("stereo").cloud_only == FitConfig().cloud_only
-    est = fit_object(det, one, refined, EYE, sensor)
+    cfg = FitConfig().for_depth(depth)
+    off = FitConfig(cloud_only=False, cloud_only_sensor=False).for_depth(depth)
+    assert fit_object(det, one, refined, EYE, off) == Skip("too few keypoints with depth "
+                                                           "(1 < 3)", 0)
+    est = fit_object(det, one, refined, EYE, cfg)
     assert not isinstance(est, Skip), est
     rot = S.rotation_error_deg("antenna_dish", est.T_cam_obj[:3, :3], T[:3, :3])
     assert rot < 3.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01
     none = _keep(lifted, 0, False)
-    assert fit_object(det, none, refined, EYE, sensor) == Skip(
+    assert fit_object(det, none, refined, EYE, cfg) == Skip(
         "too few keypoints with depth (0 < 3), 0 seen in all (the cloud-only fit needs 1)", 0)
+    # the same mask with depth on 40 % of its pixels: too little of the face to decide
+    share = len(refined.points_cam) / refined.mask.sum()
+    assert share > 0.9
+    rng = np.random.default_rng(0)
+    keep = rng.random(len(refined.points_cam)) < 0.4 / share
+    sparse = RefinedObject(refined.mask, refined.points_cam[keep])
+    got = 100 * keep.sum() / refined.mask.sum()
+    assert fit_object(det, one, sparse, EYE, cfg) == Skip(
+        f"too few keypoints with depth (1 < 3), and depth on {got:.0f} % of the mask (the "
+        "cloud-only fit of antenna_dish needs 50 %)", 0)
 
 
 @pytest.mark.parametrize("n", [0, 1])

@@ -39,17 +39,18 @@ from orbitsight.fit.size import (
 from orbitsight.fit.support import SUPPORT_PARAM, SupportConfig, onto_support, standoff_height
 from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
 
-#: Classes the cloud-only fit places by default with stereo depth.  Measured on
-#: ``make eval``'s and the map recordings (docs/fitting.md section 7): box, grapple
-#: fixture and handrail land within about 2 degrees and 0.5 % of the distance; the fuel
-#: tank, seen with 2 keypoints or with one that lets the cloud decide
-#: (``FitConfig.cloud_fewer_seen``), maps within millimetres on stereo too (twelfth
-#: session); with stereo the antenna dish gets a wrong cloud, and the solar panel's
-#: side of the hinge is a guess with either depth.
-CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail", "fuel_tank")
-#: ... and with sensor (RGB-D) depth, where the antenna dish's smooth face has depth:
-#: map92001d, map92003d: fused dishes within 1-3 mm (with stereo 58-126 mm).
-CLOUD_ONLY_SENSOR_CLASSES = (*CLOUD_ONLY_CLASSES, "antenna_dish")
+#: Classes the cloud-only fit places by default.  Measured on ``make eval``'s and the
+#: map recordings (docs/fitting.md section 7): box, grapple fixture and handrail land
+#: within about 2 degrees and 0.5 % of the distance; the fuel tank, seen with 2
+#: keypoints or with one that lets the cloud decide (``FitConfig.cloud_fewer_seen``),
+#: maps within millimetres on stereo too (twelfth session); the antenna dish, where
+#: its cloud shows its face (``FitConfig.cloud_min_depth_share``), within a degree
+#: with either depth (fifteenth session); the solar panel's side of the hinge is a
+#: guess with either depth.
+CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail", "fuel_tank", "antenna_dish")
+#: ... and with sensor (RGB-D) depth: the same since the fifteenth session (until then
+#: the dish was placed with sensor depth only).
+CLOUD_ONLY_SENSOR_CLASSES = CLOUD_ONLY_CLASSES
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,15 @@ class FitConfig:
     roll about the axis but leaves the half turn that swaps valve and bottom, which the
     valve in the cloud tells; its valve or bottom alone leaves the roll free (make
     eval's tanks, seen with the valve only: 7 placements, median 85 degrees off)."""
+    cloud_min_depth_share: tuple[tuple[str, float], ...] = (("antenna_dish", 0.5),)
+    """(class, share): a cloud-only fit of the class needs depth on at least this share
+    of its refined mask's pixels.  A dish's mount and feed do not fix its boresight;
+    its face does.  With stereo, over every third frame of the dev map runs: the 114
+    placements of dishes with depth on 69-94 % of their mask (f393401, f593602,
+    ho93102, ho93103, map92003) were all within 1.4 degrees and 4.3 %; of the 58 at
+    6-32 % (map92001's dish, lit from behind, with depth almost only on its mount;
+    f293301's; one of ho93103's) 11 were 13-178 degrees off and 42 over 10 % in their
+    parameters (docs/fitting.md section 7)."""
     cloud_decisive_ratio: float = 1.05
     """...: the best brief fit's score must be lower than that of every brief fit more
     than ``cloud_alternative_deg`` away by this factor.  Measured on the RGB-D map
@@ -227,9 +237,10 @@ def fit_object(
     obs = np.where(valid[:, None], obs, 0.0)
     n = int(valid.sum())
     with_rays = _with_rays(lifted, obs, valid, weight, pts, cfg)
+    depth_share = len(pts) / max(int(np.asarray(refined.mask).sum()), len(pts), 1)
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share)
+                           with_rays, support, open_share, depth_share)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -244,7 +255,7 @@ def fit_object(
             starts = starts[:1]
     elif n < 3:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share)
+                           with_rays, support, open_share, depth_share)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -404,11 +415,12 @@ def _alternative_ratio(tpl, R: np.ndarray, brief, costs: np.ndarray, min_deg: fl
 
 
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
-                n: int, with_rays, support=None, open_share: float = 0.0
-                ) -> ObjectEstimate | Skip:
+                n: int, with_rays, support=None, open_share: float = 0.0,
+                depth_share: float = 1.0) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
     each refined briefly (the 0-2 keypoints as constraints), the best refined fully,
-    then stood on its mounting surface as a keypoint fit is (``_on_support``)."""
+    then stood on its mounting surface as a keypoint fit is (``_on_support``).
+    ``depth_share``: the share of the refined mask's pixels the cloud holds."""
     few = f"too few keypoints with depth ({n} < 3)"
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
@@ -422,6 +434,10 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         need -= 1
     if seen < need:
         return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
+    min_share = dict(cfg.cloud_min_depth_share).get(tpl.name, 0.0)
+    if depth_share < min_share:
+        return Skip(f"{few}, and depth on {100 * depth_share:.0f} % of the mask (the "
+                    f"cloud-only fit of {tpl.name} needs {100 * min_share:.0f} %)", index)
     params = tpl.default_params()
     if n >= 2:
         params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
