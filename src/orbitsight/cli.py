@@ -328,8 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cloud-fit", choices=["classes", "all", "off"], default="classes",
                    help="objects with fewer than 3 keypoints with depth: fit them from "
                    "their point cloud for the classes where that is reliable (default: "
-                   "box, grapple fixture, handrail, fuel tank, and with sensor depth "
-                   "the antenna dish), for all classes, or skip them")
+                   "box, grapple fixture, handrail, fuel tank, and the antenna dish where "
+                   "its cloud shows its face), for all classes, or skip them")
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
     p.add_argument("--lod", type=int, choices=[0, 1, 2], default=2,
                    help="level of detail of the exported map's models (default 2)")
