@@ -140,10 +140,22 @@ def _run_templates(a) -> int:
     return 0
 
 
+STEREO_HELP = ("stereo matcher (docs/stereo.md): default, two SGBM passes with a "
+               "mirrored left-right check; fast, one pass with OpenCV's own check, about "
+               "half the time for a little less accuracy (docs/benchmarks.md)")
+
+
+def _stereo_cfg(a):
+    from orbitsight.stereo import PRESETS
+
+    return PRESETS[a.stereo]
+
+
 def _run_depth(a) -> int:
     from orbitsight.stereo import run_depth
 
-    print(run_depth(a.recording, a.out, progress=not a.quiet, overwrite=a.overwrite))
+    print(run_depth(a.recording, a.out, _stereo_cfg(a), progress=not a.quiet,
+                    overwrite=a.overwrite))
     return 0
 
 
@@ -173,7 +185,7 @@ def _run_run(a) -> int:
     map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
     fit = {"classes": FitConfig(), "all": FitConfig(cloud_only=True, cloud_only_sensor=True),
            "off": FitConfig(cloud_only=False, cloud_only_sensor=False)}[a.cloud_fit]
-    cfg = PipelineConfig(fit=fit, map=map_cfg)
+    cfg = PipelineConfig(stereo=_stereo_cfg(a), fit=fit, map=map_cfg)
     pairs = [(a.recording, a.out)]
     if not (a.recording / "rig.json").is_file() and any(a.recording.glob("scene_*/rig.json")):
         from orbitsight.eval.report import scene_pairs  # a folder of scenes: one run each
@@ -315,6 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True,
                    help="folder to write (depth/, left/, rig.json)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    p.add_argument("--stereo", choices=["default", "fast"], default="default", help=STEREO_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("run", help="the pipeline on a recording: detections.json, frames.jsonl")
     p.add_argument("recording", type=Path)
@@ -330,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "their point cloud for the classes where that is reliable (default: "
                    "box, grapple fixture, handrail, fuel tank, and the antenna dish where "
                    "its cloud shows its face), for all classes, or skip them")
+    p.add_argument("--stereo", choices=["default", "fast"], default="default", help=STEREO_HELP)
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
     p.add_argument("--lod", type=int, choices=[0, 1, 2], default=2,
                    help="level of detail of the exported map's models (default 2)")

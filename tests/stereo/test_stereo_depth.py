@@ -173,3 +173,17 @@ def test_config_rejects_bad_values():
         StereoConfig(block_size=4)
     with pytest.raises(OrbitsightError, match="lr_check"):
         StereoConfig(lr_check="ximgproc")
+
+
+def test_depth_command_takes_the_fast_preset(distorted_recording, tmp_path, capsys):
+    from orbitsight.cli import main
+    from orbitsight.stereo import PRESETS
+
+    assert main(["depth", str(distorted_recording), "--out", str(tmp_path / "fast"),
+                 "--stereo", "fast", "--quiet"]) == 0
+    src, rgbd = Recording(distorted_recording), Recording(tmp_path / "fast")
+    f = src.frames[0]
+    fast = compute_depth(src.left(f), src.right(f), src.rig, PRESETS["fast"])
+    default = compute_depth(src.left(f), src.right(f), src.rig)
+    assert not np.array_equal(fast.valid, default.valid)  # the presets differ here
+    np.testing.assert_array_equal(np.isfinite(rgbd.depth_m(f)), fast.valid)
