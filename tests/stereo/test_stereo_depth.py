@@ -62,11 +62,14 @@ def _deep_sky(root, frame=0):
     return cv2.erode((inst == 0).astype(np.uint8), k) > 0
 
 
-def test_black_sky_is_invalid(sky_recording):
+@pytest.mark.parametrize("preset", ["default", "fast"])
+def test_black_sky_is_invalid(sky_recording, preset):
+    from orbitsight.stereo import PRESETS
+
     rec = Recording(sky_recording)
     sky = _deep_sky(sky_recording)
     assert sky.sum() > 5000, "the fixture scene lost its sky"
-    df = compute_depth(rec.left(0), rec.right(0), rec.rig)
+    df = compute_depth(rec.left(0), rec.right(0), rec.rig, PRESETS[preset])
     assert np.isnan(df.depth[sky]).all()
     assert np.isnan(df.points_cam[sky]).all()
     # Without the texture mask the noisy sky does produce garbage: the mask matters.
