@@ -147,7 +147,17 @@ def _match_targets(objects: list[dict], mappable: list[int], gt_frames, cls_of) 
     if C.size:
         rows, cols = linear_sum_assignment(np.where(np.isfinite(C), C, 1e6))
         pairs = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if np.isfinite(C[r, c])]
-    return {"counts": counts, "pairs": pairs, "C": C}
+    # one to one: the assignment gives the target a map object within its gate, and no
+    # map object left unassigned lies within that gate (a duplicate of it).  One map
+    # object between two alike targets stands for one of them; two alike targets side
+    # by side, each mapped, are no duplicates of each other.
+    matched = np.zeros(len(mappable), bool)
+    matched[[r for r, _ in pairs]] = True
+    free = np.ones(len(objects), bool)
+    free[[c for _, c in pairs]] = False
+    extra = (np.isfinite(C) & free[None, :]).any(axis=1) if C.size else matched.copy()
+    return {"counts": counts, "pairs": pairs, "C": C, "matched": matched, "extra": extra,
+            "one": matched & ~extra}
 
 
 def _frames_seen(gt_frames: dict[int, dict], key: str, oid: int, cfg: MapEvalConfig) -> int:
@@ -239,7 +249,7 @@ def evaluate_map(recording: str | Path, results: str | Path,
                         >= cfg.min_observations} | set(mappable))
     objects = scene["objects"]
     m = _match_targets(objects, mappable, gt_frames, cls_of)
-    n_one_ws = int((_match_targets(objects, workspace, gt_frames, cls_of)["counts"] == 1).sum())
+    n_one_ws = int(_match_targets(objects, workspace, gt_frames, cls_of)["one"].sum())
     fused = []
     for i, j in m["pairs"]:
         o, tid = objects[j], mappable[i]
@@ -257,7 +267,7 @@ def evaluate_map(recording: str | Path, results: str | Path,
     per_target = {k: _median([{"v": 1.0 - t[k] / t[f"single_{k}"]} for t in fused
                               if t[f"single_{k}"] > 0], "v") for k in ("trans_m", "param_pct")}
     obst = _obstacle_scores(scene, rec, gt_frames, gt_scene, cfg)
-    n_one = int((m["counts"] == 1).sum())
+    n_one = int(m["one"].sum())
     return {
         "frames": len(processed),
         "single": {k: _median(single, k) for k in ("trans_m", "rot_deg", "param_pct")},
@@ -271,8 +281,8 @@ def evaluate_map(recording: str | Path, results: str | Path,
         "mappable_targets": len(mappable),
         "one_to_one": n_one,
         "one_to_one_fraction": n_one / len(mappable) if mappable else float("nan"),
-        "duplicates": int((m["counts"] > 1).sum()),
-        "missed_targets": int((m["counts"] == 0).sum()),
+        "duplicates": int(m["extra"].sum()),
+        "missed_targets": int((~m["matched"]).sum()),
         "false_objects": len(objects) - len(matched_objects),
         "map_objects": len(objects),
         "obstacles": obst["rows"],
