@@ -155,7 +155,7 @@ def _match_targets(objects: list[dict], mappable: list[int], gt_frames, cls_of) 
     matched[[r for r, _ in pairs]] = True
     free = np.ones(len(objects), bool)
     free[[c for _, c in pairs]] = False
-    extra = (np.isfinite(C) & free[None, :]).any(axis=1) if C.size else matched.copy()
+    extra = (np.isfinite(C) & free[None, :]).any(axis=1)
     return {"counts": counts, "pairs": pairs, "C": C, "matched": matched, "extra": extra,
             "one": matched & ~extra}
 
