@@ -122,7 +122,7 @@ def _run_demo(a) -> int:
     print(f"ground truth:   {rec / 'gt'}  (coco.json, frames/, instances/, depth/)")
     for what, _, res_dir in runs:
         print(f"results:        {res_dir}  ({what}: detections.json, frames.jsonl, "
-              "scene.json, scene.glb, planning_scene.yaml, scene.scene)")
+              "scene.json, scene.glb, planning_scene.yaml, scene.scene, occupancy.npz)")
     print(f"contact sheet:  {sheet}")
     print(f"fitted models:  {fitted}  (from {res.name}/)")
     print(f"scores:         {out / 'eval.md'}")

@@ -137,7 +137,8 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
                   cfg: PipelineConfig = PipelineConfig(), frames: list[int] | None = None,
                   progress: bool = True, lod: int = 2) -> Path:
     """Process a recording; writes detections.json, frames.jsonl and points/ under out_dir,
-    and with ``cfg.map`` the fused map (scene.json, scene.glb, the planning scene) at ``lod``."""
+    and with ``cfg.map`` the fused map (scene.json, scene.glb, the planning scene, and the
+    voxel map as occupancy.npz) at ``lod``."""
     if lod not in (0, 1, 2):
         raise OrbitsightError(f"lod must be 0, 1 or 2, got {lod}")
     rec = Recording(recording)

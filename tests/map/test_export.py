@@ -11,10 +11,13 @@ from map_fixtures import all_classes_map, map_object, pose
 
 from orbitsight.catalog import get_template
 from orbitsight.catalog.contract import CONTRACT
+from orbitsight.errors import OrbitsightError
 from orbitsight.map.export import (
+    OCCUPANCY_FILE,
     OUTPUT_FILES,
     SceneValidationError,
     load_schema,
+    read_scene,
     scene_dict,
     scene_glb,
     validate_scene,
@@ -30,6 +33,7 @@ from orbitsight.map.lod import (
     obstacle_mesh_world,
 )
 from orbitsight.map.types import MapObstacle, SceneMap
+from orbitsight.map.voxel import VoxelConfig, VoxelMap
 
 TOL = {"xyz": 1e-9, "bounds": 1e-6}
 """Tolerances: coordinates written with 9 decimals; mesh bounds after a GLB round trip."""
@@ -278,3 +282,60 @@ def test_lod_margin_pads_the_coarse_model_to_bound_the_full_one(scene):
     full = object_model(oru, 2).mesh()
     assert object_model(oru, 0).sdf(full.vertices).max() <= lod_margin(oru, 0)
     assert full.bounds[1, 2] == pytest.approx(H / 2 + 0.08)
+
+
+# ---- read_scene and occupancy.npz ----
+
+def _voxels() -> VoxelMap:
+    vm = VoxelMap(VoxelConfig(voxel_m=0.05, pixel_step=1))
+    pts = np.array([[0.11, 0.21, 1.01], [0.32, 0.21, 1.01], [-0.39, 0.01, 2.01]])
+    for _ in range(2):
+        vm.integrate(pts.reshape(1, 3, 3), np.eye(4))
+    assert len(vm.occupied_points()) == 3
+    return vm
+
+
+def _with_voxels(scene: SceneMap) -> SceneMap:
+    return SceneMap(scene.frames_processed, scene.objects, scene.obstacles, _voxels())
+
+
+def test_read_scene_gives_back_the_map_the_queries_take(tmp_path, scene):
+    from orbitsight.map.query import MapQuery
+
+    full = _with_voxels(scene)
+    paths = write_scene(full, tmp_path / "run", lod=2)
+    assert list(paths) == [*OUTPUT_FILES, OCCUPANCY_FILE]
+    back = read_scene(paths["scene.json"])
+    assert back.frames_processed == scene.frames_processed
+    assert [(o.id, o.class_name, o.observations) for o in back.objects] == [
+        (o.id, o.class_name, o.observations) for o in scene.objects]
+    assert [o.id for o in back.obstacles] == [o.id for o in scene.obstacles]
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-1.5, 1.5, size=(200, 3)) + [0.0, 0.0, 2.0]
+    # scene.json keeps 9 decimals, so the distances agree to far below a micrometre
+    np.testing.assert_allclose(MapQuery(back).distance(pts), MapQuery(scene).distance(pts),
+                               atol=1e-7)
+    with_voxels = MapQuery(full, occupancy=True).distance(pts)
+    assert (with_voxels < MapQuery(scene).distance(pts) - 1e-3).any()  # the voxels count
+    np.testing.assert_allclose(MapQuery(back, occupancy=True).distance(pts), with_voxels,
+                               atol=1e-7)
+    assert np.array_equal(back.free_space.keys, full.free_space.keys)
+    assert back.free_space.cfg == full.free_space.cfg
+
+
+def test_a_map_without_voxels_removes_an_earlier_runs_occupancy(tmp_path, scene):
+    out = tmp_path / "run"
+    write_scene(_with_voxels(scene), out)
+    assert (out / OCCUPANCY_FILE).is_file()
+    write_scene(scene, out)
+    assert not (out / OCCUPANCY_FILE).exists()
+    assert read_scene(out / "scene.json").free_space is None
+
+
+def test_read_scene_names_a_bad_file(tmp_path, scene):
+    paths = write_scene(scene, tmp_path / "run")
+    (tmp_path / "run" / OCCUPANCY_FILE).write_bytes(b"not an npz")
+    with pytest.raises(OrbitsightError, match=r"occupancy\.npz: not a voxel map"):
+        read_scene(paths["scene.json"])
+    with pytest.raises(SceneValidationError, match="nope.json: cannot read"):
+        read_scene(tmp_path / "nope.json")

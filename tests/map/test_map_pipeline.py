@@ -45,6 +45,15 @@ def test_run_writes_the_map_beside_the_per_frame_files(mapped):
     assert len(scene["obstacles"]) >= 1
     ids = [o["id"] for o in scene["objects"] + scene["obstacles"]]
     assert len(ids) == len(set(ids))
+    # the voxel map travels beside it, so a planner in another process has it too
+    from orbitsight.map.export import read_scene
+    from orbitsight.map.query import MapQuery
+
+    back = read_scene(out / "scene.json")
+    assert (out / "occupancy.npz").is_file() and back.free_space.n_voxels > 0
+    assert len(back.free_space.occupied_points()) > 0
+    q = MapQuery(back, lod=1, occupancy=True)
+    assert np.isfinite(q.distance(np.zeros((1, 3)))).all()
 
 
 def test_map_evaluation_finds_the_target_and_the_obstacle(mapped):

@@ -1,7 +1,8 @@
 """What the map hands to the outside: scene.json, scene.glb and the planning-scene files.
 
-    from orbitsight.map.export import write_scene
+    from orbitsight.map.export import read_scene, write_scene
     paths = write_scene(scene_map, out_dir, lod=2)   # {"scene.json": Path, ...}
+    scene_map = read_scene(out_dir / "scene.json")  # and occupancy.npz beside it, if any
 
 ``scene.json`` follows shared/spec/formats.md exactly and validates against the
 JSON Schema ``scene.schema.json`` shipped beside this module (draft 2020-12);
@@ -9,7 +10,11 @@ the extras it adds are listed in docs/map.md.  ``scene.glb`` holds each replacin
 model at the chosen lod, placed by its node transform (T_world_obj) and coloured
 by class (``CLASS_COLOURS``), and each obstacle's convex hull.  The planning-scene
 files come from map/moveit.py.  Every file is assembled in memory first and
-renamed into place whole, so a failure leaves no half-written file.
+renamed into place whole, so a failure leaves no half-written file.  A map with a
+voxel map (``SceneMap.free_space``) also gets ``occupancy.npz`` (``VoxelMap.save``),
+which formats.md does not define: the occupied, free and unknown space that
+``MapQuery(occupancy=True)`` asks.  ``read_scene`` turns the files back into the
+``SceneMap`` the queries take.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import jsonschema
 import numpy as np
 import trimesh
 
+from orbitsight.catalog import get_template
 from orbitsight.errors import OrbitsightError
 from orbitsight.io.recording import atomic_path
 from orbitsight.map.lod import (
@@ -42,6 +48,7 @@ from orbitsight.map.lod import (
 )
 from orbitsight.map.moveit import planning_scene_yaml, scene_objects, scene_text
 from orbitsight.map.types import MapObject, MapObstacle, SceneMap
+from orbitsight.map.voxel import VoxelMap
 
 SCHEMA_PATH = Path(__file__).with_name("scene.schema.json")
 """The JSON Schema scene.json validates against (package data)."""
@@ -50,6 +57,9 @@ DECIMALS = 9
 """Decimal places of every coordinate written to scene.json (nanometres)."""
 
 OUTPUT_FILES = ("scene.json", "scene.glb", "planning_scene.yaml", "scene.scene")
+
+OCCUPANCY_FILE = "occupancy.npz"
+"""The voxel map beside the scene files, when the map has one."""
 """Files ``write_scene`` writes, in order."""
 
 
@@ -275,4 +285,49 @@ def write_scene(scene: SceneMap, out_dir: Path, lod: int = 2,
         with atomic_path(path) as tmp:
             tmp.write_bytes(payload[fname])
         paths[fname] = path
+    occupancy = out / OCCUPANCY_FILE
+    if isinstance(scene.free_space, VoxelMap):
+        paths[OCCUPANCY_FILE] = scene.free_space.save(occupancy)
+    else:  # an earlier run's voxels must not pass for this map's
+        occupancy.unlink(missing_ok=True)
     return paths
+
+
+def _read_object(o: dict) -> MapObject:
+    return MapObject(
+        id=int(o["id"]), class_name=o["class"],
+        category_id=int(o.get("category_id", get_template(o["class"]).category_id)),
+        score=float(o["score"]), observations=int(o["observations"]),
+        params={k: float(v) for k, v in o["params"].items()},
+        T_world_obj=np.asarray(o["T_world_obj"], dtype=np.float64),
+        pose_std=np.array([np.nan if v is None else v for v in o.get("pose_std") or
+                           [None] * 6], dtype=np.float64),
+        param_std={k: np.nan if v is None else float(v)
+                   for k, v in (o.get("param_std") or {}).items()},
+        first_frame=int(o.get("first_frame", -1)), last_frame=int(o.get("last_frame", -1)),
+        moving=bool(o.get("moving", False)))
+
+
+def _read_obstacle(o: dict) -> MapObstacle:
+    hull = o.get("hull") or {"vertices": [], "faces": []}
+    return MapObstacle(
+        id=int(o["id"]), points=np.asarray(o["points"], dtype=np.float64).reshape(-1, 3),
+        T_world_box=np.asarray(o["obb"]["T_world_box"], dtype=np.float64),
+        size=np.asarray(o["obb"]["size"], dtype=np.float64),
+        hull_vertices=np.asarray(hull["vertices"], dtype=np.float64).reshape(-1, 3),
+        hull_faces=np.asarray(hull["faces"], dtype=np.int64).reshape(-1, 3),
+        observations=int(o.get("observations", 1)),
+        first_frame=int(o.get("first_frame", -1)), last_frame=int(o.get("last_frame", -1)))
+
+
+def read_scene(path: str | Path) -> SceneMap:
+    """The ``SceneMap`` of a scene.json (validated first: SceneValidationError naming
+    the file), with ``free_space`` from ``occupancy.npz`` beside it when there is one
+    (OrbitsightError naming that file if it is unreadable)."""
+    path = Path(path)
+    data = validate_scene(path)
+    occupancy = path.with_name(OCCUPANCY_FILE)
+    return SceneMap(frames_processed=int(data["frames_processed"]),
+                    objects=[_read_object(o) for o in data["objects"]],
+                    obstacles=[_read_obstacle(o) for o in data["obstacles"]],
+                    free_space=VoxelMap.load(occupancy) if occupancy.is_file() else None)

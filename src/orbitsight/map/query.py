@@ -21,8 +21,9 @@ obstacles), at the distance to their union: exact near them, elsewhere never
 above the exact one and at most 1.1 cm below it (``_Voxels``); ``nearest`` names
 them ``OCCUPIED_ID``.  Off by default: stereo depth's spill around a target's
 silhouette occupies voxels next to its model, so a grasp approach would see
-clutter that is not there.  The voxel map lives only in the ``SceneMap`` that
-``MapBuilder`` returns, not in scene.json.
+clutter that is not there.  The voxel map is the ``SceneMap``'s ``free_space``:
+``MapBuilder.scene()`` has it, and ``map.export.read_scene`` loads it from the
+``occupancy.npz`` that ``orbitsight run`` writes beside scene.json.
 
 ``conservative=True`` subtracts each object's ``lod_margin`` (how far the full
 model sticks out of the coarse one): the coarse lod then never over-estimates the

@@ -17,11 +17,14 @@ log-odds (21 bits per axis, so +-10 km at 1 cm).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 
 import numpy as np
 
 from orbitsight.camera import transform_points
+from orbitsight.errors import OrbitsightError
 
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
@@ -168,3 +171,41 @@ class VoxelMap:
     @property
     def n_voxels(self) -> int:
         return len(self.keys)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the map to ``path`` (.npz: ``keys``, ``log_odds`` and the config as
+        JSON), renamed into place whole."""
+        from orbitsight.io.recording import atomic_path
+
+        path = Path(path)
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, keys=self.keys, log_odds=self.log_odds,
+                                config=np.array(json.dumps(asdict(self.cfg))))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> VoxelMap:
+        """Read a map ``save`` wrote; OrbitsightError naming the file and the problem."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                keys, log_odds, config = z["keys"], z["log_odds"], str(z["config"])
+        except FileNotFoundError:
+            raise OrbitsightError(f"{path}: no such voxel map file") from None
+        except (OSError, ValueError, KeyError) as exc:
+            raise OrbitsightError(f"{path}: not a voxel map written by VoxelMap.save "
+                                  f"({exc})") from None
+        try:
+            raw = json.loads(config)
+            known = {f.name for f in fields(VoxelConfig)}
+            cfg = VoxelConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                 for k, v in raw.items() if k in known})
+        except (ValueError, TypeError) as exc:
+            raise OrbitsightError(f"{path}: bad voxel map config ({exc})") from None
+        if (keys.ndim != 1 or keys.dtype != np.int64 or log_odds.shape != keys.shape
+                or np.any(np.diff(keys) <= 0) or not np.all(np.isfinite(log_odds))):
+            raise OrbitsightError(f"{path}: keys must be sorted unique int64 with one finite "
+                                  f"log-odds each")
+        vm = cls(cfg)
+        vm.keys, vm.log_odds = keys, log_odds.astype(np.float32)
+        return vm
