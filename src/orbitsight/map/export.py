@@ -11,7 +11,7 @@ model at the chosen lod, placed by its node transform (T_world_obj) and coloured
 by class (``CLASS_COLOURS``), and each obstacle's convex hull.  The planning-scene
 files come from map/moveit.py.  Every file is assembled in memory first and
 renamed into place whole, so a failure leaves no half-written file.  A map with a
-voxel map (``SceneMap.free_space``) also gets ``occupancy.npz`` (``VoxelMap.save``),
+voxel map (``SceneMap.free_space``) also gets ``occupancy.npz`` (``VoxelMap.npz_bytes``),
 which formats.md does not define: the occupied, free and unknown space that
 ``MapQuery(occupancy=True)`` asks.  ``read_scene`` turns the files back into the
 ``SceneMap`` the queries take.
@@ -57,10 +57,10 @@ DECIMALS = 9
 """Decimal places of every coordinate written to scene.json (nanometres)."""
 
 OUTPUT_FILES = ("scene.json", "scene.glb", "planning_scene.yaml", "scene.scene")
+"""Files ``write_scene`` writes, in order."""
 
 OCCUPANCY_FILE = "occupancy.npz"
 """The voxel map beside the scene files, when the map has one."""
-"""Files ``write_scene`` writes, in order."""
 
 
 class SceneValidationError(OrbitsightError, ValueError):
@@ -279,17 +279,16 @@ def write_scene(scene: SceneMap, out_dir: Path, lod: int = 2,
         "planning_scene.yaml": planning_scene_yaml(objects, name).encode(),
         "scene.scene": scene_text(objects, name).encode(),
     }
+    if isinstance(scene.free_space, VoxelMap):
+        payload[OCCUPANCY_FILE] = scene.free_space.npz_bytes()
     paths = {}
-    for fname in OUTPUT_FILES:
+    for fname in payload:
         path = out / fname
         with atomic_path(path) as tmp:
             tmp.write_bytes(payload[fname])
         paths[fname] = path
-    occupancy = out / OCCUPANCY_FILE
-    if isinstance(scene.free_space, VoxelMap):
-        paths[OCCUPANCY_FILE] = scene.free_space.save(occupancy)
-    else:  # an earlier run's voxels must not pass for this map's
-        occupancy.unlink(missing_ok=True)
+    if OCCUPANCY_FILE not in payload:  # an earlier run's voxels must not pass for this map's
+        (out / OCCUPANCY_FILE).unlink(missing_ok=True)
     return paths
 
 

@@ -17,6 +17,7 @@ log-odds (21 bits per axis, so +-10 km at 1 cm).
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -172,20 +173,16 @@ class VoxelMap:
     def n_voxels(self) -> int:
         return len(self.keys)
 
-    def save(self, path: str | Path) -> Path:
-        """Write the map to ``path`` (.npz: ``keys``, ``log_odds`` and the config as
-        JSON), renamed into place whole."""
-        from orbitsight.io.recording import atomic_path
-
-        path = Path(path)
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, keys=self.keys, log_odds=self.log_odds,
-                                config=np.array(json.dumps(asdict(self.cfg))))
-        return path
+    def npz_bytes(self) -> bytes:
+        """The map as .npz bytes: ``keys``, ``log_odds`` and the config as JSON."""
+        buf = io.BytesIO()
+        np.savez_compressed(buf, keys=self.keys, log_odds=self.log_odds,
+                            config=np.array(json.dumps(asdict(self.cfg))))
+        return buf.getvalue()
 
     @classmethod
     def load(cls, path: str | Path) -> VoxelMap:
-        """Read a map ``save`` wrote; OrbitsightError naming the file and the problem."""
+        """Read ``npz_bytes`` from a file; OrbitsightError naming the file and the problem."""
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
@@ -193,7 +190,7 @@ class VoxelMap:
         except FileNotFoundError:
             raise OrbitsightError(f"{path}: no such voxel map file") from None
         except (OSError, ValueError, KeyError) as exc:
-            raise OrbitsightError(f"{path}: not a voxel map written by VoxelMap.save "
+            raise OrbitsightError(f"{path}: not a voxel map written by orbitsight "
                                   f"({exc})") from None
         try:
             raw = json.loads(config)
