@@ -114,7 +114,8 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
                 support, open_share = ring_support(det.mask, depth.points_cam, left,
                                                    depth.source, cfg.fit.support)
             outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
-                                 support=support, open_share=open_share)
+                                 support=support, open_share=open_share, depth=depth,
+                                 K=rec.rig.K_left, dist=rec.rig.dist_left)
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)
                 points[i] = refined.points_cam[::step].astype(np.float32)

@@ -11,6 +11,7 @@ import scenes as S
 from orbitsight.catalog import get_template
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.cloud import cloud_hypotheses, hypothesis_cost
+from orbitsight.fit.visibility import backfacing_share, view_shares
 from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.structures import LiftedKeypoints, RefinedObject
 
@@ -196,3 +197,74 @@ def test_a_tie_between_two_poses_far_apart_is_no_decision():
         == pytest.approx(1.001)  # the half turn scores as well: no decision
     assert _alternative_ratio(tpl, np.eye(3), brief, np.array([1.0, 1.0, 1.5]), 60) == 1.5
     assert _alternative_ratio(tpl, np.eye(3), brief[:2], np.array([1.0, 1.2]), 60) == np.inf
+
+
+def _half_turn_about_rim(T: np.ndarray, D: float) -> np.ndarray:
+    """The dish pose turned 180 degrees about the rim's x axis: its flat face stays where
+    it is, facing the other way (boresight reversed)."""
+    shift, flip = np.eye(4), np.diag([1.0, -1.0, -1.0, 1.0])
+    shift[2, 3] = 0.15 * D
+    return T @ shift @ flip @ np.linalg.inv(shift)
+
+
+def test_back_faces_tell_a_dish_from_its_half_turn():
+    # seen from the front, the dish face is the flat base of its cone: the pose turned
+    # about the rim puts those points on the base's back face, which a camera cannot see
+    det, lifted, refined, params, T = _inputs("antenna_dish", 1)
+    assert T[:3, 2] @ T[:3, 3] < 0  # the boresight points at the camera
+    pts = refined.points_cam
+    flipped = _half_turn_about_rim(T, params["D"])
+    cfg = FitConfig().joint
+    right = backfacing_share("antenna_dish", T[:3, :3], T[:3, 3], params, pts, cfg)
+    turned = backfacing_share("antenna_dish", flipped[:3, :3], flipped[:3, 3], params, pts, cfg)
+    assert right < 0.05 and turned > 0.8, (right, turned)
+
+
+def test_a_cloud_only_fit_with_every_pose_on_its_back_faces_is_skipped():
+    det, lifted, refined, _, _ = _inputs("antenna_dish", 1)
+    # a negative limit rejects every pose: the skip names the reason
+    never = replace(CLOUD, cloud_max_backfacing=(("antenna_dish", -1.0),))
+    est = fit_object(det, _keep(lifted, 0), refined, EYE, never)
+    assert isinstance(est, Skip) and "back faces" in est.reason, est
+    assert not isinstance(fit_object(det, _keep(lifted, 0), refined, EYE, CLOUD), Skip)
+
+
+def test_the_camera_sees_past_a_model_placed_in_front_of_what_it_sees():
+    fr, params, T = S.scene("antenna_dish", 1)
+    z = fr.depth_left
+    K, dist = S.RIG.K_left, S.RIG.dist_left
+    nearer, farther = T.copy(), T.copy()
+    nearer[:3, 3] *= 0.9  # 18 cm towards the camera: the camera sees the dish behind it
+    farther[:3, 3] *= 1.1  # behind the dish it sees: hidden, no evidence against it
+    right = view_shares("antenna_dish", params, T, z, K, dist)
+    assert right.past < 0.05 and right.confirmed > 0.8, right
+    assert view_shares("antenna_dish", params, nearer, z, K, dist).past > 0.8
+    behind = view_shares("antenna_dish", params, farther, z, K, dist)
+    assert behind.past < 0.05 and behind.hidden > 0.8, behind
+    # no depth anywhere: no evidence either way
+    none = view_shares("antenna_dish", params, T, np.full_like(z, np.nan), K, dist)
+    assert np.isnan(none.past) and np.isnan(none.confirmed)
+
+
+def test_a_dish_seen_with_no_keypoint_is_placed_only_where_its_fit_can_be_checked():
+    # its rim centre hidden behind its boom, its feed out of view, its mount behind it
+    det, lifted, refined, params, T = _inputs("antenna_dish", 1)
+    none = _keep(lifted, 0)
+    without = fit_object(det, none, refined, EYE)
+    assert without == Skip("too few keypoints with depth (0 < 3), 0 seen in all (the "
+                           "cloud-only fit needs 1)", 0)
+    fr, _, _ = S.scene("antenna_dish", 1)
+    est = fit_object(det, none, refined, EYE, depth=S.depth_frame(fr.depth_left),
+                     K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert not isinstance(est, Skip), est
+    assert S.rotation_error_deg("antenna_dish", est.T_cam_obj[:3, :3], T[:3, :3]) < 2.0
+    assert np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.02
+    # a depth map 30 cm beyond the cloud: the fit to the cloud stands where the camera
+    # sees past it, and is refused
+    far = S.depth_frame(fr.depth_left + 0.3)
+    est = fit_object(det, none, refined, EYE, depth=far, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert isinstance(est, Skip) and "sees past it" in est.reason, est
+    # a depth map 30 cm nearer: nothing is seen past the fit, but all of it is hidden
+    near = S.depth_frame(fr.depth_left - 0.3)
+    est = fit_object(det, none, refined, EYE, depth=near, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert isinstance(est, Skip) and "with no keypoint seen the limit is 40 %" in est.reason, est

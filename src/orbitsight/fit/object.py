@@ -23,6 +23,7 @@ from orbitsight.fit.cloud import (
 )
 from orbitsight.fit.joint import (
     JointConfig,
+    JointResult,
     finite_rows,
     refine_joint,
     robust_cost,
@@ -37,7 +38,14 @@ from orbitsight.fit.size import (
     size_from_keypoints,
 )
 from orbitsight.fit.support import SUPPORT_PARAM, SupportConfig, onto_support, standoff_height
-from orbitsight.structures import Detection, LiftedKeypoints, ObjectEstimate, RefinedObject
+from orbitsight.fit.visibility import backfacing_share, view_shares
+from orbitsight.structures import (
+    DepthFrame,
+    Detection,
+    LiftedKeypoints,
+    ObjectEstimate,
+    RefinedObject,
+)
 
 #: Classes the cloud-only fit places by default.  Measured on ``make eval``'s and the
 #: map recordings (docs/fitting.md section 7): box, grapple fixture and handrail land
@@ -129,6 +137,50 @@ class FitConfig:
     recordings' tanks seen with one keypoint (docs/fitting.md section 7): of 138
     placements, 34 were 25-180 degrees off, 30 of them with a ratio under 1.03; of the
     104 right ones about 80 % have a ratio over 1.05."""
+    cloud_max_backfacing: tuple[tuple[str, float], ...] = (("antenna_dish", 0.3),)
+    """(class, share): a cloud-only fit of the class that puts more than this share of
+    the cloud's points (those within 2 cm of its surface) on faces turned away from the
+    camera is wrong, and the next best brief fit is refined in its place
+    (``fit.cloud.backfacing_share``).  On the dishes of f293302d, fr93202d and fr93203d
+    seen with no keypoint, the true pose has 0-1 % of the points on back faces, the
+    fits turned 180 degrees 93-98 %.  Brief fits are not tested: one still on its way
+    to the right pose can have its face in front of the points.  Only the dish: for
+    the test grapple (test_fit_cloud, seed 1, no keypoint) the fit at the right roll
+    ends 9.9 degrees and 45 mm off with 94 % of its points on the plate's underside,
+    and the test turns it into the pose rolled 180 degrees about the shaft, 6 mm off;
+    other classes were not measured through the pipeline (docs/fitting.md section 7)."""
+    cloud_max_see_through: tuple[tuple[str, float], ...] = (("antenna_dish", 0.3),)
+    """(class, share): a cloud-only fit of the class whose camera-facing surface lies in
+    front of the frame's depth on more than this share (the camera sees past it,
+    ``fit.visibility.view_shares``) is wrong, and the next best brief fit is
+    refined in its place.  Needs the frame's depth (``fit_object(depth=...)``).  On the
+    RGB-D dishes of fr93202d, fr93203d and f293302d seen with no keypoint (every sixth
+    frame), the true poses score 0.1-11 %; fits within 12 mm 0.3-34 %; fits 19-44 mm off
+    11-22 %; fits 96-311 mm off 35-93 % (docs/fitting.md section 7)."""
+    cloud_retry_median_ratio: float = 2.0
+    """A brief fit refined after the best one was found wrong by those tests must fit the
+    cloud about as well: its median |sdf| at most this times the first's, plus 1 mm.
+    Measured: the right pose of a dish the best fit had turned 180 degrees fits its
+    cloud as well (f293302d: 0.2 against 0.3-0.4 mm); fr93203d frame 18's dish, whose
+    rim a box hides, was refused at the right boresight with D at its bound (211 mm
+    off), and the next fit, 168 degrees off, fitted at 12 mm against 2.2."""
+    cloud_max_hidden: float = 0.4
+    """A cloud-only fit with no keypoint seen (``cloud_no_keypoint``) may have at most this
+    share of its camera-facing surface, where there is depth, hidden behind something
+    nearer (its own parts included: 8-15 % for a dish seen whole): with nothing to
+    anchor it, a dish mostly hidden shows neither its rim nor its size, and a fit to
+    the sliver seen passes the other tests for want of evidence (f693701d, between a
+    panel and a tank: 163 degrees and 315 mm off, 43 % hidden).  Every fourth frame of
+    the RGB-D and stereo runs with such dishes (docs/fitting.md section 7): fits within
+    42 mm 8-32 % hidden, but two at 52 and 57 % (4 and 44 mm off); every fit over 100 mm
+    off 43-77 %."""
+    cloud_max_fits: int = 3
+    """Brief fits refined fully at most, when those before were found wrong."""
+    cloud_no_keypoint: tuple[str, ...] = ("antenna_dish",)
+    """Classes given a cloud-only fit with no keypoint seen at all, when the frame's depth
+    is given so that ``cloud_max_see_through`` can test the fit: a dish whose rim centre
+    hides behind its own boom and whose feed is out of view shows its face, which
+    fixes the boresight, and its rim, which fixes D, unless something cuts it."""
     cloud_alternative_deg: float = 60.0
     """A brief fit this far (degrees) from the best is an alternative pose."""
     cloud_score_points: int = 1000
@@ -202,6 +254,9 @@ def fit_object(
     *,
     support: np.ndarray | None = None,
     open_share: float = 0.0,
+    depth: DepthFrame | None = None,
+    K: np.ndarray | None = None,
+    dist: np.ndarray | None = None,
 ) -> ObjectEstimate | Skip:
     """Place the template of ``det.class_name``: ObjectEstimate, or Skip with a reason.
 
@@ -211,6 +266,9 @@ def fit_object(
     (``fit.support.ring_points``), where a mounted class looks for its surface;
     ``open_share``: the share of that ring looking into open space
     (``fit.support.ring_open_share``), where it measures its height on itself.
+    ``depth``, ``K``, ``dist``: the frame's depth and the left camera, with which a
+    cloud-only fit is checked against what the camera sees past it
+    (``FitConfig.cloud_max_see_through``); without them that check is not made.
     """
     try:
         tpl = get_template(det.class_name)
@@ -238,9 +296,13 @@ def fit_object(
     n = int(valid.sum())
     with_rays = _with_rays(lifted, obs, valid, weight, pts, cfg)
     depth_share = len(pts) / max(int(np.asarray(refined.mask).sum()), len(pts), 1)
+    view = None
+    if depth is not None and K is not None:
+        view = (np.asarray(depth.depth), np.asarray(K, np.float64),
+                np.zeros(5) if dist is None else np.asarray(dist, np.float64))
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share, depth_share)
+                           with_rays, support, open_share, depth_share, view)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -255,7 +317,7 @@ def fit_object(
             starts = starts[:1]
     elif n < 3:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share, depth_share)
+                           with_rays, support, open_share, depth_share, view)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -414,19 +476,54 @@ def _alternative_ratio(tpl, R: np.ndarray, brief, costs: np.ndarray, min_deg: fl
     return float(min(far) / max(costs.min(), 1e-12)) if far else float("inf")
 
 
+def _near_pose(tpl, A: np.ndarray, B: np.ndarray, deg: float = 5.0, m: float = 0.02) -> bool:
+    """Poses A and B (4, 4) within ``deg`` (under the class's symmetries) and ``m``."""
+    return (float(np.linalg.norm(A[:3, 3] - B[:3, 3])) <= m
+            and rotation_error_deg(A[:3, :3], B[:3, :3], tpl.symmetries) <= deg)
+
+
+def _inconsistent(tpl, fit: JointResult, pts: np.ndarray, joint: JointConfig,
+                  max_back: float | None, max_see: float | None, view,
+                  max_hidden: float | None = None) -> str | None:
+    """Why the fit cannot be what the camera sees, or None: it explains more than
+    ``max_back`` of ``pts`` with faces turned away from the camera, the camera sees past
+    more than ``max_see`` of its camera-facing surface (``view``: depth, K, dist), or
+    more than ``max_hidden`` of that surface is hidden behind something nearer."""
+    T, params = fit.T_cam_obj, fit.params
+    if max_back is not None:
+        back = backfacing_share(tpl.name, T[:3, :3], T[:3, 3], params, pts, joint)
+        if np.isfinite(back) and back > max_back:
+            return (f"shows the camera its back faces ({100 * back:.0f} % of the points, "
+                    f"limit {100 * max_back:.0f} %)")
+    if max_see is not None and view is not None:
+        shares = view_shares(tpl.name, params, T, *view, lod=joint.lod)
+        if np.isfinite(shares.past) and shares.past > max_see:
+            return (f"lies where the camera sees past it ({100 * shares.past:.0f} % of its "
+                    f"visible surface, limit {100 * max_see:.0f} %)")
+        if max_hidden is not None and not shares.hidden <= max_hidden:
+            return (f"is hidden behind something nearer on {100 * shares.hidden:.0f} % of its "
+                    f"visible surface (with no keypoint seen the limit is "
+                    f"{100 * max_hidden:.0f} %)")
+    return None
+
+
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
                 n: int, with_rays, support=None, open_share: float = 0.0,
-                depth_share: float = 1.0) -> ObjectEstimate | Skip:
+                depth_share: float = 1.0, view=None) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
     each refined briefly (the 0-2 keypoints as constraints), the best refined fully,
     then stood on its mounting surface as a keypoint fit is (``_on_support``).
-    ``depth_share``: the share of the refined mask's pixels the cloud holds."""
+    ``depth_share``: the share of the refined mask's pixels the cloud holds; ``view``:
+    (depth (H, W), K, dist) of the frame, or None."""
     few = f"too few keypoints with depth ({n} < 3)"
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
     obs_r, valid_r, weight_r, only = with_rays
     seen = n + int(only.sum())
     need = cfg.cloud_min_seen - any(sym.kind == "continuous" for sym in tpl.symmetries)
+    max_see = dict(cfg.cloud_max_see_through).get(tpl.name)
+    if view is not None and max_see is not None and tpl.name in cfg.cloud_no_keypoint:
+        need = 0
     fewer = dict(cfg.cloud_fewer_seen).get(tpl.name, ())
     names = np.asarray(tpl.keypoint_names)[valid_r]
     decide = seen < need and len(names) > 0 and all(k in fewer for k in names)
@@ -464,21 +561,56 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     costs = np.array([hypothesis_cost(
         tpl.name, r.T_cam_obj[:3, :3], r.T_cam_obj[:3, 3], r.params, scored, obs_r, valid_r,
         score, kp_ray_only=only) for r in brief])
-    b = brief[int(np.argmin(costs))]
-    R = b.T_cam_obj[:3, :3]
+    order = np.argsort(costs, kind="stable")
     if decide:
+        R = brief[order[0]].T_cam_obj[:3, :3]
         ratio = _alternative_ratio(tpl, R, brief, costs, cfg.cloud_alternative_deg)
         if ratio < cfg.cloud_decisive_ratio:
             return Skip(f"{few}, {seen} seen: the cloud does not decide between two poses "
                         f"(score ratio under {cfg.cloud_decisive_ratio})", index)
-    p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
-    best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
-                   valid_r, cfg, prior_mask=extent_mask(tpl.name), ray_only=only)
-    med = best.median_abs_sdf_m
-    if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
-        return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| {med:.3f} m, "
-                    f"limit {cfg.max_median_m:.3f} m)", index)
-    best, extra = _on_support(tpl, best, support, pts, open_share,
-                              _base_seen(tpl, np.arange(len(valid)), valid), cfg)
+        order = order[:1]  # decided for the best brief fit: no other is tried
+    # the best brief fit, refined fully; when the fit explains the cloud with faces
+    # turned away from the camera, or lies where the camera sees past it, it is wrong,
+    # and the next best is refined instead
+    max_back = dict(cfg.cloud_max_backfacing).get(tpl.name)
+    if view is None:
+        max_see = None
+    wrong: list[str] = []
+    first_med = 0.0
+    refused: list[np.ndarray] = []  # brief poses whose fits were found wrong, and those fits
+    for k in [*order, None]:
+        if k is None or len(wrong) >= cfg.cloud_max_fits:
+            more = f" (and {len(wrong) - 1} other fits)" if len(wrong) > 1 else ""
+            return Skip(f"{few}: the cloud-only fit {wrong[0]}{more}", index)
+        b = brief[k]
+        R = b.T_cam_obj[:3, :3]
+        if any(_near_pose(tpl, b.T_cam_obj, T) for T in refused):
+            continue  # the same start again: its fit would be refused too
+        p_ext, t = extents_from_cloud(tpl.name, b.params, R, b.T_cam_obj[:3, 3], pts)
+        best = _refine(tpl, pts, obs_r, valid_r, weight_r, [(R, t)], p_ext, np.arange(len(obs)),
+                       valid_r, cfg, prior_mask=extent_mask(tpl.name), ray_only=only)
+        med = best.median_abs_sdf_m
+        if not best.success or not np.isfinite(med) or med > cfg.max_median_m:
+            if not wrong:
+                return Skip(f"{few} and the cloud-only fit did not converge (median |sdf| "
+                            f"{med:.3f} m, limit {cfg.max_median_m:.3f} m)", index)
+            wrong.append("did not converge")
+            refused.append(b.T_cam_obj)
+            continue
+        if wrong and med > cfg.cloud_retry_median_ratio * first_med + 1e-3:
+            wrong.append(f"fits the cloud worse than the first (median |sdf| {med:.4f} m "
+                         f"against {first_med:.4f})")
+            refused.append(b.T_cam_obj)
+            continue
+        best, extra = _on_support(tpl, best, support, pts, open_share,
+                                  _base_seen(tpl, np.arange(len(valid)), valid), cfg)
+        why = _inconsistent(tpl, best, scored, score, max_back, max_see, view,
+                            cfg.cloud_max_hidden if seen == 0 else None)
+        if why is None:
+            break
+        if not wrong:
+            first_med = med
+        wrong.append(why)
+        refused += [b.T_cam_obj, best.T_cam_obj]
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
                      rays_used=int(only.sum()), **extra)
