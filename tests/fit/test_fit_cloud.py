@@ -9,6 +9,7 @@ import pytest
 import scenes as S
 
 from orbitsight.catalog import get_template
+from orbitsight.errors import OrbitsightError
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.cloud import cloud_hypotheses, hypothesis_cost
 from orbitsight.fit.visibility import backfacing_share, view_shares
@@ -268,3 +269,10 @@ def test_a_dish_seen_with_no_keypoint_is_placed_only_where_its_fit_can_be_checke
     near = S.depth_frame(fr.depth_left - 0.3)
     est = fit_object(det, none, refined, EYE, depth=near, K=S.RIG.K_left, dist=S.RIG.dist_left)
     assert isinstance(est, Skip) and "with no keypoint seen the limit is 40 %" in est.reason, est
+
+
+def test_depth_without_a_camera_matrix_is_an_error():
+    det, lifted, refined, _, _ = _inputs("antenna_dish", 1)
+    fr, _, _ = S.scene("antenna_dish", 1)
+    with pytest.raises(OrbitsightError, match="needs the camera matrix"):
+        fit_object(det, _keep(lifted, 0), refined, EYE, depth=S.depth_frame(fr.depth_left))

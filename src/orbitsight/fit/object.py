@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from orbitsight.catalog import get_template
-from orbitsight.errors import TemplateError
+from orbitsight.errors import OrbitsightError, TemplateError
 from orbitsight.eval.pose_error import rotation_error_deg
 from orbitsight.fit.cloud import (
     cloud_hypotheses,
@@ -297,7 +297,9 @@ def fit_object(
     with_rays = _with_rays(lifted, obs, valid, weight, pts, cfg)
     depth_share = len(pts) / max(int(np.asarray(refined.mask).sum()), len(pts), 1)
     view = None
-    if depth is not None and K is not None:
+    if depth is not None:
+        if K is None:
+            raise OrbitsightError("fit_object: depth= needs the camera matrix K= too")
         view = (np.asarray(depth.depth), np.asarray(K, np.float64),
                 np.zeros(5) if dist is None else np.asarray(dist, np.float64))
     if n < 2:
