@@ -53,9 +53,11 @@ eval-map: $(STAMP)
 # at the twelfth's start (93601-93603), blocks map-f593601 ..., and on three fixed at
 # the thirteenth's end and run once on the fourteenth's final code (93701-93703),
 # blocks map-f693701 ..., and on three fixed at the fourteenth's end and run once on
-# the fifteenth's final code (93801-93803), blocks map-f793801 ...; about 5 minutes
-# each.  SET=fresh8 (93901-93903, fixed at the fifteenth's end) is held out: run it
-# once, on a final code, with `SET=fresh8 bash scripts/eval_map.sh`.
+# the fifteenth's final code (93801-93803), blocks map-f793801 ..., and on three fixed
+# at the fifteenth's end and run once on the sixteenth's final code (93901-93903),
+# blocks map-f893901 ...; about 5 minutes each.  SET=fresh9 (94001-94003, fixed at the
+# sixteenth's end) is held out: run it once, on a final code, with
+# `SET=fresh9 bash scripts/eval_map.sh`.
 eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh bash scripts/eval_map.sh
@@ -65,6 +67,7 @@ eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=fresh5 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh6 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh7 bash scripts/eval_map.sh
+	PY=$(PY) OUT=$(OUT) SET=fresh8 bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export

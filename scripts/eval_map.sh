@@ -61,11 +61,17 @@
 #   f793802   seed 93802, 60 frames
 #   f793803   seed 93803, 60 frames, one moving object
 # SET=fresh8: three more, fixed at the fifteenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f893NN);
-# develop nothing on them:
+# generated, and run once on the sixteenth session's final code (blocks map-f893NN);
+# from then on they are no longer held out:
 #   f893901   seed 93901, 60 frames, one moving object
 #   f893902   seed 93902, 60 frames
 #   f893903   seed 93903, 60 frames, one moving object
+# SET=fresh9: three more, fixed at the sixteenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f994NN);
+# develop nothing on them:
+#   f994001   seed 94001, 60 frames, one moving object
+#   f994002   seed 94002, 60 frames
+#   f994003   seed 94003, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -91,10 +97,12 @@ elif [ "$SET" = fresh7 ]; then
   RUNS=$'f793801 93801 60 1\nf793802 93802 60 0\nf793803 93803 60 1'
 elif [ "$SET" = fresh8 ]; then
   RUNS=$'f893901 93901 60 1\nf893902 93902 60 0\nf893903 93903 60 1'
+elif [ "$SET" = fresh9 ]; then
+  RUNS=$'f994001 94001 60 1\nf994002 94002 60 0\nf994003 94003 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7 or fresh8, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8 or fresh9, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
