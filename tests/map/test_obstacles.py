@@ -294,3 +294,35 @@ def test_the_builder_names_detector_masks_that_do_not_match():
     builder = MapBuilder(S.K, S.DIST, MapConfig(voxel_map=False))
     with pytest.raises(ValueError, match="2 detector masks but 1 masks"):
         builder.update(0, np.eye(4), depth, [refined], [1.0], [], [refined, ball])
+
+
+def _bar_and_band(half_width_px: int):
+    """A fronto-parallel plate 1.2 m away, columns 80 +- half_width_px, rows 20-99, in
+    front of the wall; the target's mask is only its central 4 columns (a thin part's
+    eroded mask): (depth, target mask, plate pixels)."""
+    plate = S.plane_hits(R, [0, 0, -1], [0, 0, 1.2])
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    plate[(np.abs(u - 79.5) > half_width_px) | (v < 20) | (v > 99)] = np.inf
+    depth, idx = _frame(plate)
+    target = (np.abs(u - 79.5) <= 2) & (idx == 1)
+    return depth, target, idx == 1
+
+
+def test_a_band_hugging_a_thin_targets_mask_is_its_fringe_though_larger_than_it():
+    # the 8 px either side of the mask (4 times its area) is the target's own band:
+    # stereo's spill past a thin part and the part its eroded mask missed (f893903)
+    depth, target, plate = _bar_and_band(10)
+    assert (plate & ~target).sum() > 3 * target.sum()
+    assert _run(depth, masks=[target], scores=[1.0]).obstacles == []
+    # with the band no fringe (the old rule: a fringe is smaller than the mask) its two
+    # sides are obstacles
+    strict = ObstacleConfig(halo_px=0.0)
+    obs = _run(depth, masks=[target], scores=[1.0], cfg=strict).obstacles
+    clear = plate & ~cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert len(obs) == 2
+    assert (np.any([o.mask for o in obs], axis=0) & clear).sum() > 0.9 * clear.sum()
+    # a plate reaching 30 px beyond the mask at its depth hugs nothing: an obstacle
+    depth, target, plate = _bar_and_band(32)
+    clear = plate & ~cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    obs = _run(depth, masks=[target], scores=[1.0]).obstacles
+    assert obs and (np.any([o.mask for o in obs], axis=0) & clear).sum() > 0.9 * clear.sum()

@@ -96,6 +96,13 @@ class ObstacleConfig:
     fringe_behind_m: float = 0.15
     """A target's fringe may lie this far behind the target's depth where they touch
     (the far side of a round target, past what its mask covers)."""
+    halo_px: float = 16.0
+    """A fringe is smaller than the target's mask, unless 95 % of its pixels lie within
+    this distance (pixels) of the mask: the band that stereo's spill and an eroded mask
+    leave around a thin part is larger than the part's own mask.  The case: f893903's
+    handrail at 1.67 m, skipped, whose band of 600-820 pixels (95 % within 12 px of its
+    350-590-pixel refined mask) became a map obstacle (docs/map.md, *A thin rail's
+    halo*)."""
     own_cut_parts: bool = True
     """Pixels of a confident detection's mask that its min-cut left out (with
     ``residual_obstacles``' ``detector_masks``) are the target's own unless they lie
@@ -423,16 +430,18 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
 
     A fringe touches the detection's mask in the image (directly, or through
     pixels in front of the target: a piece of the target seen past an occluder),
-    is smaller than the mask, its depth lies within the target's depth span where
-    they touch, and it touches the target's points in 3-D: stereo's spill past a
-    silhouette, or a mask that fell short.  An occluder in front, something behind,
+    is smaller than the mask or a band hugging it (``halo_px``), its depth lies
+    within the target's depth span where they touch, and it touches the target's
+    points in 3-D: stereo's spill past a silhouette, or a mask that fell short.  An
+    occluder in front, something behind,
     or something beside the target in the image only is not a fringe."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
     for k, m_full in enumerate(target_masks):
-        if not confident[k] or n_cluster >= m_full.sum():
+        if not confident[k]:
             continue
+        larger = n_cluster >= m_full.sum()
         # everything below runs on the window around the cluster and the target (it
         # holds the whole cluster with a margin of ``pad``, so dilations of the
         # cluster by less than that are the same as on the whole image)
@@ -441,6 +450,12 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         win = (slice(max(rows[0] - pad, 0), rows[-1] + pad + 1),
                slice(max(cols[0] - pad, 0), cols[-1] + pad + 1))
         m, z, cl = m_full[win], zimg[win], mask[win]
+        if larger:
+            if not m.any():
+                continue
+            off = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3)[cl]
+            if not (len(off) and np.percentile(off, 95) <= cfg.halo_px):
+                continue  # larger than the mask, and not a band hugging it
         near = _dilate(cl, cfg.touch_px)
         around = None  # the cluster dilated by 4 touch_px, when needed
         finite = np.isfinite(z)
