@@ -141,7 +141,7 @@ class FitConfig:
     """(class, share): a cloud-only fit of the class that puts more than this share of
     the cloud's points (those within 2 cm of its surface) on faces turned away from the
     camera is wrong, and the next best brief fit is refined in its place
-    (``fit.cloud.backfacing_share``).  On the dishes of f293302d, fr93202d and fr93203d
+    (``fit.visibility.backfacing_share``).  On the dishes of f293302d, fr93202d and fr93203d
     seen with no keypoint, the true pose has 0-1 % of the points on back faces, the
     fits turned 180 degrees 93-98 %.  Brief fits are not tested: one still on its way
     to the right pose can have its face in front of the points.  Only the dish: for
