@@ -575,8 +575,6 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     # turned away from the camera, or lies where the camera sees past it, it is wrong,
     # and the next best is refined instead
     max_back = dict(cfg.cloud_max_backfacing).get(tpl.name)
-    if view is None:
-        max_see = None
     wrong: list[str] = []
     first_med = 0.0
     refused: list[np.ndarray] = []  # brief poses whose fits were found wrong, and those fits

@@ -433,8 +433,8 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     is smaller than the mask or a band hugging it (``halo_px``), its depth lies
     within the target's depth span where they touch, and it touches the target's
     points in 3-D: stereo's spill past a silhouette, or a mask that fell short.  An
-    occluder in front, something behind,
-    or something beside the target in the image only is not a fringe."""
+    occluder in front, something behind, or something beside the target in the image
+    only is not a fringe."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
