@@ -115,7 +115,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
                                                    depth.source, cfg.fit.support)
             outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
                                  support=support, open_share=open_share, depth=depth,
-                                 K=rec.rig.K_left, dist=rec.rig.dist_left)
+                                 K=rec.rig.K_left, dist=rec.rig.dist_left, image=left)
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)
                 points[i] = refined.points_cam[::step].astype(np.float32)

@@ -21,6 +21,7 @@ from orbitsight.fit.cloud import (
     hypothesis_cost,
     tilted_starts,
 )
+from orbitsight.fit.fastsdf import parametric_sdf
 from orbitsight.fit.joint import (
     JointConfig,
     JointResult,
@@ -29,6 +30,13 @@ from orbitsight.fit.joint import (
     robust_cost,
     subsample,
     surface_depths,
+)
+from orbitsight.fit.plate import (
+    PlateConfig,
+    face_from_colour,
+    measure_outline,
+    place_plate,
+    plane_crossings,
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.size import (
@@ -200,6 +208,10 @@ class FitConfig:
     joint fit as rays: their distance across the ray counts, their depth does not."""
     ray_min_presence: float = 0.5
     """Fewest p for a keypoint without depth to count as a ray."""
+    plate: PlateConfig = field(default_factory=PlateConfig)
+    """Classes placed from their plane and outline (``fit.plate``) when fewer than 3
+    keypoints have depth and the frame's depth and camera are given: the solar panel,
+    which a cloud-only fit shrinks to the part seen."""
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
@@ -257,6 +269,7 @@ def fit_object(
     depth: DepthFrame | None = None,
     K: np.ndarray | None = None,
     dist: np.ndarray | None = None,
+    image: np.ndarray | None = None,
 ) -> ObjectEstimate | Skip:
     """Place the template of ``det.class_name``: ObjectEstimate, or Skip with a reason.
 
@@ -268,7 +281,9 @@ def fit_object(
     (``fit.support.ring_open_share``), where it measures its height on itself.
     ``depth``, ``K``, ``dist``: the frame's depth and the left camera, with which a
     cloud-only fit is checked against what the camera sees past it
-    (``FitConfig.cloud_max_see_through``); without them that check is not made.
+    (``FitConfig.cloud_max_see_through``); without them that check is not made, and
+    a plate class (``FitConfig.plate``) seen with fewer than 3 keypoints with depth is
+    skipped.  ``image``: the left image (RGB), whose colour tells a plate's faces apart.
     """
     try:
         tpl = get_template(det.class_name)
@@ -302,6 +317,8 @@ def fit_object(
             raise OrbitsightError("fit_object: depth= needs the camera matrix K= too")
         view = (np.asarray(depth.depth), np.asarray(K, np.float64),
                 np.zeros(5) if dist is None else np.asarray(dist, np.float64))
+    if n < 3 and view is not None and tpl.name in cfg.plate.classes:
+        return _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg, index, n)
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
                            with_rays, support, open_share, depth_share, view)
@@ -350,6 +367,43 @@ def fit_object(
     best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
                      rays_used=int(only.sum()), **extra)
+
+
+def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitConfig,
+           index: int, n: int) -> ObjectEstimate | Skip:
+    """Fewer than 3 keypoints with depth on a plate (``fit.plate``): its plane from the
+    cloud, its sides from the outline, its frame from the keypoints seen in 2-D and
+    the colour of its face."""
+    few = f"too few keypoints with depth ({n} < 3)"
+    depth, K, dist = view
+    mask = np.asarray(refined.mask, bool)
+    if not mask.any():
+        mask = np.asarray(det.mask, bool)
+    outline = measure_outline(mask, pts, K, dist, depth, cfg.plate)
+    if isinstance(outline, str):
+        return Skip(f"{few}, and the outline fit: {outline}", index)
+    rays = lifted.rays if lifted.rays is not None else np.full((len(lifted.valid), 3), np.nan)
+    seen = np.all(np.isfinite(rays), axis=1)
+    if lifted.presence is not None:
+        seen &= np.asarray(lifted.presence) > 0
+    kp = plane_crossings(np.where(seen[:, None], rays, np.nan), outline.origin, outline.normal)
+    placed = place_plate(tpl.name, outline, kp, face_from_colour(image, mask, cfg.plate),
+                         cfg.plate)
+    if isinstance(placed, str):
+        return Skip(f"{few}, and the outline fit: {placed}", index)
+    x = np.array([placed.params[k] for k in tpl.param_names], np.float64)
+    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
+    sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - placed.t) @ placed.R)
+    med = float(np.median(np.abs(sdf)))
+    if med > cfg.max_median_m:
+        return Skip(f"{few}, and the outline fit does not fit the cloud (median |sdf| "
+                    f"{med:.3f} m, limit {cfg.max_median_m:.3f} m)", index)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = placed.R, placed.t
+    best = JointResult(T, placed.params, 0.0, float(np.sqrt(np.mean(sdf**2))), med, 0, True)
+    return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
+                     rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
+                     unmeasured=placed.unmeasured, face=placed.face)
 
 
 def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig):

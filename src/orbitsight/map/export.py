@@ -118,6 +118,7 @@ def object_dict(obj: MapObject, lod: int = 2) -> dict:
         "first_frame": int(obj.first_frame),
         "last_frame": int(obj.last_frame),
         "moving": bool(obj.moving),
+        "lower_bounds": list(obj.lower_bounds),
     }
 
 
@@ -304,7 +305,8 @@ def _read_object(o: dict) -> MapObject:
         param_std={k: np.nan if v is None else float(v)
                    for k, v in (o.get("param_std") or {}).items()},
         first_frame=int(o.get("first_frame", -1)), last_frame=int(o.get("last_frame", -1)),
-        moving=bool(o.get("moving", False)))
+        moving=bool(o.get("moving", False)),
+        lower_bounds=tuple(o.get("lower_bounds", ())))
 
 
 def _read_obstacle(o: dict) -> MapObstacle:

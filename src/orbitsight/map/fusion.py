@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
 from orbitsight.eval.pose_error import symmetry_group
+from orbitsight.fit.plate import keep_seen_sides, lower_bounds
 from orbitsight.fit.support import SUPPORT_PARAM, keep_seen_part
 from orbitsight.map.types import MapObject
 from orbitsight.structures import ObjectEstimate
@@ -92,6 +93,10 @@ class FusionConfig:
     handrail's height from a stereo surface is off by 1-2 cm now and then, and the
     median of a few such does not leave them out (map92003: 6 of 53, median 15 mm
     low; map60: 36 of 60, 2 mm)."""
+    bound_quantile: float = 0.9
+    """A parameter that is a lower bound in some observations (a plate's side out of
+    view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
+    least this quantile of those bounds."""
 
 
 @dataclass(frozen=True)
@@ -117,7 +122,12 @@ class Observation:
     """Fusion weight (score / range^p)."""
     unmeasured: frozenset[str] = frozenset()
     """Parameters the fit did not measure (``ObjectEstimate.extra['unmeasured']``: a
-    mounted class's height with neither its base nor a surface seen)."""
+    mounted class's height with neither its base nor a surface seen, a plate's length
+    or width with a side out of view)."""
+    open_sides: frozenset[str] = frozenset()
+    """A plate's sides not seen (``ObjectEstimate.extra['open_sides']``, ``fit.plate``):
+    its parameters along them are lower bounds, and its sides seen stay where they
+    were seen when the fused parameters move them."""
 
 
 @lru_cache(maxsize=64)
@@ -317,12 +327,20 @@ class Track:
             params=fused,
             T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
             param_std=dict(zip(names, map(float, p_std), strict=True)),
-            first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None)
+            first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None,
+            lower_bounds=self._lower_bounds(names))
+
+    def _lower_bounds(self, names: list[str]) -> tuple[str, ...]:
+        """Parameters that every observation holds as a lower bound."""
+        bounds = [lower_bounds(o.open_sides) for o in self.observations]
+        return tuple(n for n in names if all(n in b for b in bounds))
 
     def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) per parameter over all observations; a parameter that some
         observations did not measure (``Observation.unmeasured``) from the others when
-        there are ``cfg.min_measured`` of them."""
+        there are ``cfg.min_measured`` of them, and, where some observations hold it as a
+        lower bound (``Observation.open_sides``), at least ``cfg.bound_quantile`` of
+        those bounds."""
         pv = np.array([[o.params[n] for n in names] for o in self.observations])
         w = np.array([o.weight for o in self.observations])
         mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
@@ -331,13 +349,26 @@ class Track:
             if seen.sum() >= cfg.min_measured and not seen.all():
                 m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
                 mean[j], std[j] = m[0], s[0]
+                continue
+            bound = np.array([n in lower_bounds(o.open_sides) for o in self.observations])
+            if bound.any():  # the object is at least as large as most of its bounds
+                if seen.any():
+                    m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads,
+                                          cfg.trim_floor_m)
+                    mean[j], std[j] = m[0], s[0]
+                mean[j] = max(mean[j] if seen.any() else -np.inf,
+                              float(np.quantile(pv[bound, j], cfg.bound_quantile)))
         return mean, std
 
     def _rebased(self, o: Observation, params: dict[str, float]) -> Observation:
-        """``o`` of a mounted class at the fused height: the part it saw (a handrail's
-        bar) stays, its origin moves onto the fused height (by that height's error for
-        a frame that measured it, by the fit's guess less the fused height for one that
-        did not: ``Observation.unmeasured``)."""
+        """``o`` at the fused parameters with the part it saw kept where it saw it: a
+        mounted class's bar (a handrail's) stays, its origin moves onto the fused height
+        (by that height's error for a frame that measured it, by the fit's guess less
+        the fused height for one that did not: ``Observation.unmeasured``); a plate's
+        sides seen stay (``Observation.open_sides``, ``fit.plate.keep_seen_sides``)."""
+        if o.open_sides:
+            return replace(o, T_world_obj=keep_seen_sides(o.T_world_obj, o.params, params,
+                                                           o.open_sides))
         spec = SUPPORT_PARAM.get(self.class_name)
         if spec is None:
             return o
@@ -395,7 +426,8 @@ class ObjectFusion:
             tr.observations.append(Observation(
                 frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
                 float(e.score) / rng ** self.cfg.range_power,
-                frozenset(e.extra.get("unmeasured", ()))))
+                frozenset(e.extra.get("unmeasured", ())),
+                frozenset(e.extra.get("open_sides", ()))))
             out.append(tr.id)
         return out
 

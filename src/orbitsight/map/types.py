@@ -38,6 +38,10 @@ class MapObject:
     last_frame: int = -1
     moving: bool = False
     """True when the object's track shows motion (it is then tracked, not averaged)."""
+    lower_bounds: tuple[str, ...] = ()
+    """Parameters no observation measured, only bounded from below: a solar panel's
+    length or width with a side never seen (``fit.plate``); the object reaches at
+    least that far."""
 
 
 @dataclass

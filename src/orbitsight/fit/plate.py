@@ -1,0 +1,416 @@
+"""Solar panels seen in part: the plane from the cloud, the rectangle from the outline.
+
+A solar panel near the camera is cut by the image border or hidden in part, and shows
+0-2 of its keypoints: the corners of its cell face, which its own thickness hides when
+the camera sees its back.  The signed distance of the points seen cannot tell a larger
+plate from the part seen, so a fit to the cloud shrinks the panel to that part
+(docs/fitting.md section 7).  Here the panel is measured where it is seen:
+
+1. its plane, from the refined cloud;
+2. its outline, the mask's contour carried onto that plane along the pixels' rays.  A
+   contour pixel on the image border, or next to a surface nearer than the plane, is
+   the edge of the view or of an occluder there; the others are the panel's own edge;
+3. the rectangle's directions, the dominant pair of perpendicular directions of the
+   panel's own edge; each of its four sides is *closed* where that edge runs along it,
+   *open* where the outline there is the view's or an occluder's: the panel goes on,
+   and the extent seen is a lower bound;
+4. the template's frame: which side is the hinge's (-x) and which face is the cell
+   face (+z) comes from the keypoints seen in 2-D, whose rays meet the plane where the
+   panel's sides must put them, and from the colour of the face seen (the catalog's
+   cell face is dark blue, its back white or beige).
+
+An open side leaves its parameter unmeasured (``ObjectEstimate.extra['unmeasured']``:
+the map fuses it from the frames that saw both sides, ``map.fusion``) and is listed in
+``extra['open_sides']``, so that the map keeps the seen side where it was seen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from orbitsight.camera import normalized_coords
+from orbitsight.catalog import get_template
+
+#: Names of the sides in ``extra['open_sides']``, axis by axis and low side first.
+SIDE_NAMES = (("-x", "+x"), ("-y", "+y"))
+
+
+@dataclass(frozen=True)
+class PlateConfig:
+    """The outline fit of a thin rectangular plate (``fit_plate``)."""
+
+    classes: tuple[str, ...] = ("solar_panel",)
+    """Classes placed from their outline when fewer than 3 keypoints have depth."""
+    plane_inlier_m: float = 0.02
+    """Points farther than this from the cloud's first plane are left out of the next."""
+    min_view_cos: float = 0.25
+    """Smallest cosine between the plane's normal and the ray to its centre: a plate seen
+    nearly edge-on carries each pixel's error far along the plane."""
+    border_px: int = 10
+    """Outline pixels this close to the image border are the edge of the view (a mask
+    eroded by a few pixels ends short of the border: f893901d's panel, cut by the
+    top border, had its outline 7 px below it)."""
+    occluder_px: int = 6
+    """Outline pixels this close to a surface nearer than the plane ..."""
+    occluder_m: float = 0.03
+    """... by this much are the edge of an occluder."""
+    step_px: int = 6
+    """The outline's direction at a pixel runs between the pixels this far either side."""
+    min_straight: float = 0.5
+    """Smallest agreement of the panel's own edge with two perpendicular directions
+    (the length-weighted mean of exp(4i angle), 1 for a rectangle's sides)."""
+    min_seen_m: float = 0.15
+    """A plate seen narrower than this along either axis shows too little of itself to
+    be placed: the strip seen is its hinge, or the plate edge-on (f293302: a hinge
+    alone, placed 29 degrees off)."""
+    along_deg: float = 20.0
+    """An edge pixel runs along a side when its direction is within this of the side's."""
+    side_band_m: float = 0.02
+    """Outline points this close to the extent seen along an axis lie on its side."""
+    min_side_m: float = 0.05
+    """A side is closed when the panel's own edge runs along it over at least this ..."""
+    min_side_share: float = 0.6
+    """... and makes up this share of the outline points on the side."""
+    corner_max_m: float = 0.06
+    """A keypoint whose ray meets the plane farther than this from where the panel's
+    sides put it rules that frame out."""
+    decisive_m: float = 0.03
+    """The best frame must score this much better than the next, or the hinge side and
+    the cell face are not decided and the panel is skipped."""
+    face_penalty_m: float = 0.1
+    """Score added to a frame whose cell face disagrees with the face's colour."""
+    size_tolerance: float = 0.1
+    """A frame is ruled out where the outline makes a length or width larger than the
+    catalog's largest by more than this fraction, or, both its sides seen, smaller than
+    the smallest (f293302d: a panel hidden but for its hinge, whose 4-cm outline had
+    been taken for the plate)."""
+    cell_blue_ratio: float = 1.6
+    """Median blue / red over the mask at least this: the camera sees the cell face ..."""
+    back_blue_ratio: float = 1.05
+    """... at most this: its back (between the two, and on a grey image, no cue)."""
+    min_colour: float = 12.0
+    """A face whose median blue and red are both darker than this gives no cue."""
+
+
+class Outline(NamedTuple):
+    """A plate's plane and its rectangle's sides as seen, left camera frame."""
+
+    origin: np.ndarray
+    """(3,) a point of the plane."""
+    normal: np.ndarray
+    """(3,) unit normal towards the camera."""
+    axes: np.ndarray
+    """(2, 3) the rectangle's in-plane unit axes a, b."""
+    lo: np.ndarray
+    """(2,) the extent seen along a and b from ``origin``: low sides ..."""
+    hi: np.ndarray
+    """(2,) ... and high sides, metres."""
+    closed: np.ndarray
+    """(2, 2) bool, [low a, low b], [high a, high b]: the panel's own edge runs there."""
+    straight: float
+    """Agreement of the panel's own edge with the axes (``PlateConfig.min_straight``)."""
+
+
+class Placement(NamedTuple):
+    """The template's frame on an outline."""
+
+    R: np.ndarray
+    """(3, 3) template frame to camera."""
+    t: np.ndarray
+    """(3,) template origin, camera frame."""
+    params: dict[str, float]
+    open_sides: tuple[str, ...]
+    unmeasured: tuple[str, ...]
+    face: str
+    """'cell' or 'back': the face the placement turns to the camera."""
+
+
+def fit_plane(points: np.ndarray, inlier_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(point, unit normal towards the camera, median |distance|) of the (N, 3) points'
+    plane: a least-squares plane, then again on the points within ``inlier_m`` of it."""
+    keep = np.ones(len(points), bool)
+    for _ in range(2):
+        c = points[keep].mean(axis=0)
+        n = np.linalg.svd(points[keep] - c, full_matrices=False)[2][2]
+        d = (points - c) @ n
+        nxt = np.abs(d) <= inlier_m
+        if nxt.sum() < 3:
+            break
+        keep = nxt
+    if n @ c > 0:
+        n = -n
+    return c, n, float(np.median(np.abs((points - c) @ n)))
+
+
+def plane_crossings(rays: np.ndarray, origin: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(M, 3) where the (M, 3) camera-frame rays meet the plane through ``origin`` with
+    ``normal``; NaN rows where they do not (NaN, parallel, or behind the camera)."""
+    rays = np.asarray(rays, np.float64).reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (origin @ normal) / (rays @ normal)
+    s[~np.isfinite(s) | (s <= 0)] = np.nan
+    return rays * s[:, None]
+
+
+def _on_plane(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, origin: np.ndarray,
+              normal: np.ndarray) -> np.ndarray:
+    """(M, 3) where the rays of the (M, 2) pixels meet the plane; NaN where they do not."""
+    xy = normalized_coords(K, dist, np.asarray(uv, np.float64).reshape(-1, 2))
+    return plane_crossings(np.concatenate([xy, np.ones((len(xy), 1))], axis=1), origin, normal)
+
+
+def _occluders(mask: np.ndarray, depth: np.ndarray | None, K, dist, origin, normal,
+               cfg: PlateConfig) -> np.ndarray:
+    """(H, W) bool: pixels within ``occluder_px`` of a surface outside the mask nearer
+    than the plane by ``occluder_m``."""
+    out = np.zeros(mask.shape, np.uint8)
+    if depth is None:
+        return out.astype(bool)
+    k = np.ones((2 * cfg.occluder_px + 1,) * 2, np.uint8)
+    ring = cv2.dilate(mask.astype(np.uint8), k).astype(bool) & ~mask
+    ys, xs = np.nonzero(ring)
+    z_plane = _on_plane(np.stack([xs, ys], axis=1), K, dist, origin, normal)[:, 2]
+    z = depth[ys, xs]
+    with np.errstate(invalid="ignore"):
+        near = np.isfinite(z) & (z > 0) & (z < z_plane - cfg.occluder_m)
+    out[ys[near], xs[near]] = 1
+    return cv2.dilate(out, k).astype(bool)
+
+
+def measure_outline(mask: np.ndarray, points: np.ndarray, K: np.ndarray, dist: np.ndarray,
+                    depth: np.ndarray | None = None,
+                    cfg: PlateConfig = PlateConfig()) -> Outline | str:
+    """The plate's plane from the (N, 3) camera-frame ``points`` and its rectangle from
+    the (H, W) ``mask``'s outline; ``depth`` (H, W) z of the frame (NaN or 0 where
+    invalid) tells occluders' edges from the plate's.  A string says why not."""
+    mask = np.asarray(mask, bool)
+    origin, normal, _ = fit_plane(points, cfg.plane_inlier_m)
+    view = abs(normal @ origin) / max(float(np.linalg.norm(origin)), 1e-9)
+    if view < cfg.min_view_cos:
+        return f"its plane is seen edge-on ({np.degrees(np.arccos(view)):.0f} degrees)"
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    s = cfg.step_px
+    contours = [c.reshape(-1, 2) for c in contours if len(c) >= 4 * s + 4]
+    if not contours:
+        return "its outline is too short"
+    occluded = _occluders(mask, depth, K, dist, origin, normal, cfg)
+    e1 = np.cross(normal, [0.0, 1.0, 0.0] if abs(normal[1]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    basis = np.stack([e1, np.cross(normal, e1)])
+    h, w = mask.shape
+    b = cfg.border_px
+    parts = []  # per contour of the mask (an occluder can split it): points, steps, edge
+    for c in contours:
+        own = ~((c[:, 0] <= b) | (c[:, 1] <= b) | (c[:, 0] >= w - 1 - b)
+                | (c[:, 1] >= h - 1 - b))
+        own &= ~occluded[c[:, 1], c[:, 0]]
+        uv = (_on_plane(c, K, dist, origin, normal) - origin) @ basis.T
+        fin = np.all(np.isfinite(uv), axis=1)
+        ok = own & fin
+        parts.append((uv, np.roll(uv, -s, axis=0) - np.roll(uv, s, axis=0),
+                      ok & np.roll(ok, -s) & np.roll(ok, s), fin))
+    uv, step, edge, fin = (np.concatenate(x) for x in zip(*parts, strict=True))
+    if edge.sum() < 4 * s:
+        return "its own edge is not seen in its outline"
+    phi = np.arctan2(step[:, 1], step[:, 0])
+    length = np.linalg.norm(step, axis=1)
+    z4 = np.sum(length[edge] * np.exp(4j * phi[edge])) / max(length[edge].sum(), 1e-12)
+    straight = float(abs(z4))
+    if straight < cfg.min_straight:
+        return f"its outline is not a rectangle's (straightness {straight:.2f})"
+    theta = float(np.angle(z4)) / 4
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    ab = uv @ rot
+    axes = rot.T @ basis
+    psi = phi - theta
+    along = (np.abs(np.sin(psi)) >= np.cos(np.radians(cfg.along_deg)),  # runs along b
+             np.abs(np.cos(psi)) >= np.cos(np.radians(cfg.along_deg)))  # runs along a
+    lo, hi = np.zeros(2), np.zeros(2)
+    closed = np.zeros((2, 2), bool)
+    for j in range(2):
+        x = ab[fin, j]
+        lo[j], hi[j] = np.quantile(x, 0.01), np.quantile(x, 0.99)
+        for k, ext in enumerate((lo[j], hi[j])):
+            on = fin & (np.abs(ab[:, j] - ext) <= cfg.side_band_m)
+            runs = on & edge & along[j]
+            span = np.ptp(ab[runs, 1 - j]) if runs.any() else 0.0
+            closed[k, j] = (span >= cfg.min_side_m
+                            and runs.sum() >= cfg.min_side_share * max(on.sum(), 1))
+    if np.min(hi - lo) < cfg.min_seen_m:
+        return f"too little of it is seen ({100 * np.min(hi - lo):.0f} cm across)"
+    return Outline(origin, normal, axes, lo, hi, closed, straight)
+
+
+def face_from_colour(image: np.ndarray | None, mask: np.ndarray,
+                     cfg: PlateConfig = PlateConfig()) -> str | None:
+    """'cell', 'back' or None: the face the camera sees, from the RGB ``image``'s median
+    blue / red over ``mask`` (catalog: cell face dark blue to black, back white or
+    beige); None on a grey image, a dark face or a ratio in between."""
+    if image is None or np.ndim(image) != 3 or not np.asarray(mask).any():
+        return None
+    px = np.asarray(image)[np.asarray(mask, bool)]
+    r, b = float(np.median(px[:, 0])), float(np.median(px[:, 2]))
+    if max(r, b) < cfg.min_colour:
+        return None
+    ratio = b / max(r, 1.0)
+    if ratio >= cfg.cell_blue_ratio:
+        return "cell"
+    if ratio <= cfg.back_blue_ratio:
+        return "back"
+    return None
+
+
+@lru_cache(maxsize=8)
+def _template_layout(class_name: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """(k, 2) how each keypoint's x, y move with the half length and half width (-1, 0,
+    1, or between: tied to a side, to the centre, or to both), (k, 2) the rest, and how
+    far the lod-1 model reaches past -L/2 (the hinge), for the plate's L, W."""
+    tpl = get_template(class_name)
+    p = tpl.default_params()
+    base = tpl.keypoints_at(p)[:, :2]
+    slope = np.zeros_like(base)
+    for j, name in enumerate(("L", "W")):
+        q = dict(p)
+        q[name] += 0.1
+        slope[:, j] = (tpl.keypoints_at(q)[:, j] - base[:, j]) / 0.05
+    over = -p["L"] / 2 - float(tpl.instantiate(p, 1).bounds[0, 0])
+    return slope, base - slope * np.array([p["L"], p["W"]]) / 2, over
+
+
+def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: str | None,
+                cfg: PlateConfig = PlateConfig()) -> Placement | str:
+    """The template's frame on ``outline``: the hinge side and the cell face chosen by the
+    (k, 3) ``kp_plane`` (where the rays of the keypoints seen in 2-D meet the plane, NaN
+    rows for the others) and ``face`` (``face_from_colour``).  A string says why not."""
+    tpl = get_template(class_name)
+    rng = tpl.param_ranges
+    slope, rest, over = _template_layout(class_name)
+    seen = np.all(np.isfinite(kp_plane), axis=1)
+    if not seen.any():
+        return "no keypoint seen: its outline does not tell the hinge side"
+    rel = kp_plane[seen] - outline.origin
+    scored = []
+    for jx in (0, 1):
+        for sx in (1.0, -1.0):
+            for sz in (1.0, -1.0):
+                x = sx * outline.axes[jx]
+                z = sz * outline.normal
+                y = np.cross(z, x)
+                jy = 1 - jx
+                sy = float(np.sign(y @ outline.axes[jy]))
+                sides, shut = [], []
+                for j, sg in ((jx, sx), (jy, sy)):
+                    a, b = sg * outline.lo[j], sg * outline.hi[j]
+                    ca, cb = outline.closed[0, j], outline.closed[1, j]
+                    sides.append([min(a, b), max(a, b)])
+                    shut.append([ca, cb] if sg > 0 else [cb, ca])
+                sides, shut = np.array(sides), np.array(shut)
+                if shut[0, 0]:
+                    sides[0, 0] += over  # the outline's -x side is the hinge's
+                q = np.stack([rel @ x, rel @ y], axis=1)
+                cost, sides, shut = _keypoint_cost(q, slope[seen], rest[seen], sides, shut,
+                                                   cfg)
+                if face is not None and (face == "cell") != (sz > 0):
+                    cost += cfg.face_penalty_m
+                size = sides[:, 1] - sides[:, 0]
+                for v, both, name in zip(size, shut.all(axis=1), ("L", "W"), strict=True):
+                    lo, hi = rng[name]
+                    if v > hi * (1 + cfg.size_tolerance) or (
+                            both and v < lo * (1 - cfg.size_tolerance)):
+                        cost = float("inf")
+                scored.append((cost, x, y, z, sides, shut))
+    scored.sort(key=lambda e: e[0])
+    cost, x, y, z, sides, shut = scored[0]
+    if not np.isfinite(cost):
+        return ("its keypoints' rays meet the plane off every corner of the outline, or "
+                "its sides do not fit the catalog's sizes")
+    if scored[1][0] - cost < cfg.decisive_m:
+        return "its keypoints and the face seen do not decide the hinge side"
+    params = tpl.default_params()
+    for j, name in enumerate(("L", "W")):
+        lo, hi = rng[name]
+        a, b = sides[j]
+        need = max(lo - (b - a), 0.0)
+        if need and not shut[j].all():  # an open side goes on at least to the smallest size
+            if shut[j, 0]:
+                b += need
+            elif shut[j, 1]:
+                a -= need
+            else:
+                a, b = a - need / 2, b + need / 2
+        size = float(np.clip(b - a, lo, hi))
+        mid = 0.5 * (a + b)
+        if b - a > hi:  # too large: keep a closed side
+            mid = a + hi / 2 if shut[j, 0] else b - hi / 2 if shut[j, 1] else mid
+        sides[j] = (mid - size / 2, mid + size / 2)
+        params[name] = size
+    c = sides.mean(axis=1)
+    t = outline.origin + c[0] * x + c[1] * y - 0.5 * params["T"] * outline.normal
+    open_sides = tuple(SIDE_NAMES[j][k] for j in range(2) for k in range(2) if not shut[j, k])
+    unmeasured = tuple(n for j, n in enumerate(("L", "W")) if not shut[j].all())
+    return Placement(np.stack([x, y, z], axis=1), t, params, open_sides, unmeasured,
+                     "cell" if z @ outline.normal > 0 else "back")
+
+
+def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np.ndarray,
+                   shut: np.ndarray, cfg: PlateConfig):
+    """(cost, sides, shut): the summed distance of the seen keypoints' in-plane (m, 2)
+    positions ``q`` from where the sides put them (inf when one is farther than
+    ``corner_max_m``); a keypoint tied to an open side may lie past it, and then closes
+    it there."""
+    sides, shut = sides.copy(), shut.copy()
+    total = 0.0
+    for i in range(len(q)):
+        err = np.zeros(2)
+        for j in range(2):
+            half = 0.5 * (sides[j, 1] - sides[j, 0])
+            pred = sides[j].mean() + slope[i, j] * half + rest[i, j]
+            e = q[i, j] - pred
+            tie = slope[i, j]
+            if abs(abs(tie) - 1) < 1e-6:  # on one side
+                k = int(tie > 0)
+                if not shut[j, k]:
+                    past = e * tie >= -cfg.corner_max_m  # beyond, or near, the extent seen
+                    if past:
+                        sides[j, k] = max(sides[j, k], q[i, j]) if k else min(sides[j, k],
+                                                                                 q[i, j])
+                        shut[j, k] = True
+                        e = 0.0
+            elif abs(tie) > 1e-6 and not shut[j].all():
+                e = 0.0  # between the sides, one of them open: no evidence
+            err[j] = e
+        d = float(np.hypot(*err))
+        if d > cfg.corner_max_m:
+            return float("inf"), sides, shut
+        total += d
+    return total, sides, shut
+
+
+#: The parameter measured along each axis of a plate's sides (``SIDE_NAMES``).
+SIDE_PARAMS = {"x": "L", "y": "W"}
+
+
+def lower_bounds(open_sides) -> frozenset[str]:
+    """Parameters that ``open_sides`` (``extra['open_sides']``) leave a lower bound."""
+    return frozenset(SIDE_PARAMS[s[1]] for s in open_sides)
+
+
+def keep_seen_sides(T_obj: np.ndarray, params: dict[str, float], new: dict[str, float],
+                    open_sides) -> np.ndarray:
+    """(4, 4) ``T_obj`` (plate to any frame) with its sides' parameters changed from
+    ``params`` to ``new`` and the sides seen kept where they were: along an axis with
+    one open side the origin moves towards it by half the change; with both open (or
+    none) it stays."""
+    T = np.array(T_obj, np.float64, copy=True)
+    for j, axis in enumerate(("x", "y")):
+        name = SIDE_PARAMS[axis]
+        lo, hi = f"-{axis}" in open_sides, f"+{axis}" in open_sides
+        if lo != hi:
+            T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * (new[name] - params[name])
+    return T

@@ -1,0 +1,159 @@
+"""A solar panel with fewer than 3 keypoints with depth: its plane and outline
+(``fit.plate``), and how the map fuses the sides it leaves open."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scenes as S
+from scipy.spatial.transform import Rotation
+
+from orbitsight.fit import Skip, fit_object
+from orbitsight.fit.plate import face_from_colour, keep_seen_sides
+from orbitsight.map.fusion import FusionConfig, Observation, Track
+from orbitsight.refine import lift_keypoints, refine_mask
+from orbitsight.structures import Detection, ObjectEstimate
+
+EYE = np.eye(4)
+PARAMS = {"L": 1.2, "W": 0.7, "T": 0.03}
+NAMES = ("f00", "f10", "f01", "f11", "hinge_a", "hinge_b")
+
+
+def _pose(shift=(0.0, 0.0), tilt_deg=30.0, spin_deg=20.0, flip=False) -> np.ndarray:
+    """T_cam_obj of a panel 2.2 m ahead, its cell face turned to the camera (its back
+    with ``flip``), tilted about the camera's x and spun about its own z."""
+    T = np.eye(4)
+    face = np.diag([1.0, -1.0, -1.0]) if not flip else np.eye(3)
+    T[:3, :3] = (Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix() @ face
+                 @ Rotation.from_euler("z", spin_deg, degrees=True).as_matrix())
+    T[:3, 3] = (shift[0], shift[1], 2.2)
+    return T
+
+
+def _fit(T: np.ndarray, keep: tuple[str, ...], *, colour: bool = True, params=PARAMS):
+    """fit_object on the rendered panel seen with only the keypoints ``keep`` (the first
+    with depth, the others as rays), exact depth, a clean mask."""
+    fr = S.render("solar_panel", params, T)
+    det = S.detection(fr, np.random.default_rng(0), kp_sigma=0.0, mask_mode="clean",
+                      hidden_p=0.0)
+    kp = det.keypoints.copy()
+    kp[[n not in keep for n in NAMES], 2] = 0.0
+    det = Detection(det.category_id, det.class_name, 1.0, det.mask, kp)
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    valid = lifted.valid & np.isin(np.arange(6), [NAMES.index(keep[0])])  # one with depth
+    lifted = type(lifted)(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
+                          np.where(valid, lifted.weight, 0.0), lifted.rays, lifted.presence)
+    refined = refine_mask(det, depth, lifted)
+    return fit_object(det, lifted, refined, EYE, depth=depth, K=S.RIG.K_left,
+                      dist=S.RIG.dist_left, image=fr.left_rgb if colour else None)
+
+
+def _errors(est: ObjectEstimate, T: np.ndarray) -> tuple[float, float]:
+    rot = S.rotation_error_deg("solar_panel", est.T_cam_obj[:3, :3], T[:3, :3])
+    return rot, float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]))
+
+
+def test_the_colour_of_the_face_seen_tells_the_cell_face_from_the_back():
+    for flip, face in ((False, "cell"), (True, "back")):
+        fr = S.render("solar_panel", PARAMS, _pose(flip=flip))
+        assert face_from_colour(fr.left_rgb, fr.instances_left == 1) == face
+    assert face_from_colour(None, np.ones((4, 4), bool)) is None
+    grey = np.full((4, 4), 90, np.uint8)
+    assert face_from_colour(grey, np.ones((4, 4), bool)) is None
+
+
+def test_a_panel_seen_whole_with_one_corner_is_placed_and_measured():
+    T = _pose()
+    est = _fit(T, ("f11",))
+    assert not isinstance(est, Skip), est
+    assert est.extra["outline"] and est.extra["open_sides"] == []
+    assert est.extra["face"] == "cell" and est.extra["keypoints_used"] == 1
+    rot, trans = _errors(est, T)
+    assert rot < 1.5 and trans < 0.02, (rot, trans)
+    assert abs(est.params["L"] - PARAMS["L"]) < 0.03 and abs(est.params["W"] - PARAMS["W"]) < 0.03
+
+
+def test_a_panel_seen_from_behind_is_turned_by_its_colour():
+    T = _pose(flip=True)
+    est = _fit(T, ("f00",))
+    assert not isinstance(est, Skip), est
+    assert est.extra["face"] == "back"
+    rot, trans = _errors(est, T)
+    assert rot < 1.5 and trans < 0.03, (rot, trans)
+
+
+def test_without_its_colour_one_corner_decides_the_hinge_side_only_by_the_sizes():
+    """Seen with one corner, the two frames that put it there swap L and W and turn the
+    cell face over.  A 1.2 x 0.7 m panel cannot be 0.7 long and 1.2 wide (W <= 1.0), so
+    its sides decide; a 0.8 x 0.7 m one can, and is skipped."""
+    T = _pose()
+    est = _fit(T, ("f11",), colour=False)
+    assert not isinstance(est, Skip), est
+    assert _errors(est, T)[0] < 1.5
+    est = _fit(T, ("f11",), colour=False, params={"L": 0.8, "W": 0.7, "T": 0.03})
+    assert isinstance(est, Skip) and "do not decide the hinge side" in est.reason
+
+
+def test_two_corners_of_one_side_decide_it_without_the_colour():
+    T = _pose()
+    est = _fit(T, ("f10", "f11"), colour=False)
+    assert not isinstance(est, Skip), est
+    rot, trans = _errors(est, T)
+    assert rot < 1.5 and trans < 0.02, (rot, trans)
+
+
+def test_a_panel_cut_by_the_border_leaves_its_side_open_and_its_length_a_lower_bound():
+    T = _pose(shift=(-0.9, 0.0), spin_deg=0.0)  # its -x end out of view on the left
+    est = _fit(T, ("f11",))
+    assert not isinstance(est, Skip), est
+    assert est.extra["open_sides"] == ["-x"] and "L" in est.extra["unmeasured"]
+    assert est.params["L"] < PARAMS["L"] - 0.1
+    assert abs(est.params["W"] - PARAMS["W"]) < 0.03
+    # the side seen is where it is: the +x end within 2 cm
+    R, t = est.T_cam_obj[:3, :3], est.T_cam_obj[:3, 3]
+    end = t + R[:, 0] * est.params["L"] / 2
+    true_end = T[:3, 3] + T[:3, 0] * PARAMS["L"] / 2
+    assert np.linalg.norm(end - true_end) < 0.02
+
+
+def test_no_keypoint_seen_is_a_stated_skip():
+    fr = S.render("solar_panel", PARAMS, _pose())
+    det = S.detection(fr, np.random.default_rng(0), kp_sigma=0.0, mask_mode="clean")
+    det = Detection(det.category_id, det.class_name, 1.0, det.mask, np.zeros((6, 3)))
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth)
+    est = fit_object(det, lifted, refine_mask(det, depth, lifted), EYE, depth=depth,
+                     K=S.RIG.K_left, dist=S.RIG.dist_left, image=fr.left_rgb)
+    assert isinstance(est, Skip) and "does not tell the hinge side" in est.reason
+
+
+def test_a_panel_seen_edge_on_is_skipped():
+    est = _fit(_pose(tilt_deg=82.0), ("f11",))
+    assert isinstance(est, Skip) and ("edge-on" in est.reason or "outline" in est.reason)
+
+
+def _obs(frame, L, x, open_sides=()):
+    T = np.eye(4)
+    T[0, 3] = x
+    return Observation(frame, T, {"L": L, "W": 0.7, "T": 0.03}, 1.0, 1.0,
+                       frozenset({"L"} if open_sides else ()), frozenset(open_sides))
+
+
+def test_keep_seen_sides_moves_the_origin_towards_the_open_side():
+    T = keep_seen_sides(EYE, {"L": 0.8, "W": 0.7}, {"L": 1.2, "W": 0.7}, ("+x",))
+    assert T[0, 3] == pytest.approx(0.2)
+    T = keep_seen_sides(EYE, {"L": 0.8, "W": 0.7}, {"L": 1.2, "W": 0.7}, ("-x", "+x"))
+    assert T[0, 3] == 0.0
+
+
+def test_the_map_keeps_a_partly_seen_panels_seen_side_and_its_largest_extent():
+    """Frames that saw the -x end and 0.7-0.9 m of the panel beyond it (its +x side out
+    of view): the fused panel is at least as long as most of them saw, and its -x end
+    stays where they all saw it (at x = -0.6)."""
+    track = Track(1, "solar_panel", 2)
+    for f, L in enumerate((0.7, 0.8, 0.9, 0.85, 0.75)):
+        track.observations.append(_obs(f, L, -0.6 + L / 2, ("+x",)))
+    m = track.estimate(FusionConfig())
+    assert m.params["L"] == pytest.approx(np.quantile([0.7, 0.8, 0.9, 0.85, 0.75], 0.9))
+    assert m.T_world_obj[0, 3] - m.params["L"] / 2 == pytest.approx(-0.6)
