@@ -62,7 +62,8 @@ from orbitsight.structures import (
 #: maps within millimetres on stereo too (twelfth session); the antenna dish, where
 #: its cloud shows its face (``FitConfig.cloud_min_depth_share``), within a degree
 #: with either depth (fifteenth session); the solar panel's side of the hinge is a
-#: guess with either depth.
+#: guess with either depth, so it is placed from its plane and outline instead
+#: (``FitConfig.plate``, ``fit.plate``).
 CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail", "fuel_tank", "antenna_dish")
 #: ... and with sensor (RGB-D) depth: the same since the fifteenth session (until then
 #: the dish was placed with sensor depth only).

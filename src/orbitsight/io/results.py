@@ -50,6 +50,8 @@ def object_record(est: ObjectEstimate) -> dict:
     }
     if np.isfinite(est.residual_m):
         rec["residual_m"] = round(float(est.residual_m), 6)
+    if est.extra.get("outline"):  # a plate placed from its outline (fit.plate)
+        rec["open_sides"] = list(est.extra.get("open_sides", ()))
     return rec
 
 
