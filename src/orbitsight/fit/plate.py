@@ -130,9 +130,13 @@ class Placement(NamedTuple):
     """'cell' or 'back': the face the placement turns to the camera."""
 
 
-def fit_plane(points: np.ndarray, inlier_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+def fit_plane(points: np.ndarray, inlier_m: float,
+              max_points: int = 20000) -> tuple[np.ndarray, np.ndarray, float]:
     """(point, unit normal towards the camera, median |distance|) of the (N, 3) points'
-    plane: a least-squares plane, then again on the points within ``inlier_m`` of it."""
+    plane: a least-squares plane, then again on the points within ``inlier_m`` of it;
+    on every k-th point where there are more than ``max_points`` (a panel filling an
+    RGB-D frame holds 100 000: 12 ms a fit)."""
+    points = points[::-(-len(points) // max_points)]
     keep = np.ones(len(points), bool)
     for _ in range(2):
         c = points[keep].mean(axis=0)
