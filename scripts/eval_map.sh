@@ -67,11 +67,17 @@
 #   f893902   seed 93902, 60 frames
 #   f893903   seed 93903, 60 frames, one moving object
 # SET=fresh9: three more, fixed at the sixteenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f994NN);
-# develop nothing on them:
+# generated, and run once on the seventeenth session's final code (blocks
+# map-f994NN); from then on they are no longer held out:
 #   f994001   seed 94001, 60 frames, one moving object
 #   f994002   seed 94002, 60 frames
 #   f994003   seed 94003, 60 frames, one moving object
+# SET=fresh10: three more, fixed at the seventeenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f1094NNN);
+# develop nothing on them:
+#   f1094101  seed 94101, 60 frames, one moving object
+#   f1094102  seed 94102, 60 frames
+#   f1094103  seed 94103, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -99,10 +105,12 @@ elif [ "$SET" = fresh8 ]; then
   RUNS=$'f893901 93901 60 1\nf893902 93902 60 0\nf893903 93903 60 1'
 elif [ "$SET" = fresh9 ]; then
   RUNS=$'f994001 94001 60 1\nf994002 94002 60 0\nf994003 94003 60 1'
+elif [ "$SET" = fresh10 ]; then
+  RUNS=$'f1094101 94101 60 1\nf1094102 94102 60 0\nf1094103 94103 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8 or fresh9, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9 or fresh10, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
