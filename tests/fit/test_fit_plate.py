@@ -8,6 +8,7 @@ import pytest
 import scenes as S
 from scipy.spatial.transform import Rotation
 
+from orbitsight.errors import OrbitsightError
 from orbitsight.fit import Skip, fit_object
 from orbitsight.fit.plate import face_from_colour, keep_seen_sides
 from orbitsight.map.fusion import FusionConfig, Observation, Track
@@ -61,6 +62,8 @@ def test_the_colour_of_the_face_seen_tells_the_cell_face_from_the_back():
     assert face_from_colour(None, np.ones((4, 4), bool)) is None
     grey = np.full((4, 4), 90, np.uint8)
     assert face_from_colour(grey, np.ones((4, 4), bool)) is None
+    with pytest.raises(OrbitsightError, match="the mask"):
+        face_from_colour(np.zeros((4, 5, 3), np.uint8), np.ones((4, 4), bool))
 
 
 def test_a_panel_seen_whole_with_one_corner_is_placed_and_measured():

@@ -339,3 +339,19 @@ def test_read_scene_names_a_bad_file(tmp_path, scene):
         read_scene(paths["scene.json"])
     with pytest.raises(SceneValidationError, match="nope.json: cannot read"):
         read_scene(tmp_path / "nope.json")
+
+
+def test_a_panels_lower_bounds_are_written_validated_and_read_back(tmp_path):
+    """A panel whose side was never seen: scene.json names its bounded parameters."""
+    from dataclasses import replace
+
+    panel = replace(map_object(1, "solar_panel", pose()), lower_bounds=("L",))
+    data = scene_dict(SceneMap(3, [panel], []))
+    assert data["objects"][0]["lower_bounds"] == ["L"]
+    assert validate_scene(data) is data
+    bad = json.loads(json.dumps(data))
+    bad["objects"][0]["lower_bounds"] = "L"
+    with pytest.raises(SceneValidationError):
+        validate_scene(bad)
+    paths = write_scene(SceneMap(3, [panel], []), tmp_path / "run")
+    assert read_scene(paths["scene.json"]).objects[0].lower_bounds == ("L",)

@@ -35,6 +35,7 @@ import numpy as np
 
 from orbitsight.camera import normalized_coords
 from orbitsight.catalog import get_template
+from orbitsight.errors import OrbitsightError
 
 #: Names of the sides in ``extra['open_sides']``, axis by axis and low side first.
 SIDE_NAMES = (("-x", "+x"), ("-y", "+y"))
@@ -258,7 +259,12 @@ def face_from_colour(image: np.ndarray | None, mask: np.ndarray,
     beige); None on a grey image, a dark face or a ratio in between."""
     if image is None or np.ndim(image) != 3 or not np.asarray(mask).any():
         return None
-    px = np.asarray(image)[np.asarray(mask, bool)]
+    image, mask = np.asarray(image), np.asarray(mask, bool)
+    if image.shape[:2] != mask.shape or image.shape[2] < 3:
+        raise OrbitsightError(f"face_from_colour: the image is {image.shape}, the mask "
+                              f"{mask.shape}: an (H, W, 3) RGB image of the mask's size "
+                              "is needed")
+    px = image[mask]
     r, b = float(np.median(px[:, 0])), float(np.median(px[:, 2]))
     if max(r, b) < cfg.min_colour:
         return None
