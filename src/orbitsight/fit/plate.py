@@ -39,6 +39,9 @@ from orbitsight.errors import OrbitsightError
 
 #: Names of the sides in ``extra['open_sides']``, axis by axis and low side first.
 SIDE_NAMES = (("-x", "+x"), ("-y", "+y"))
+#: The parameter measured along each axis of a plate's sides.
+SIDE_PARAMS = {"x": "L", "y": "W"}
+_SIZES = tuple(SIDE_PARAMS.values())  # ("L", "W"), in axis order
 
 
 @dataclass(frozen=True)
@@ -285,7 +288,7 @@ def _template_layout(class_name: str) -> tuple[np.ndarray, np.ndarray, float]:
     p = tpl.default_params()
     base = tpl.keypoints_at(p)[:, :2]
     slope = np.zeros_like(base)
-    for j, name in enumerate(("L", "W")):
+    for j, name in enumerate(_SIZES):
         q = dict(p)
         q[name] += 0.1
         slope[:, j] = (tpl.keypoints_at(q)[:, j] - base[:, j]) / 0.05
@@ -329,7 +332,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
                 if face is not None and (face == "cell") != (sz > 0):
                     cost += cfg.face_penalty_m
                 size = sides[:, 1] - sides[:, 0]
-                for v, both, name in zip(size, shut.all(axis=1), ("L", "W"), strict=True):
+                for v, both, name in zip(size, shut.all(axis=1), _SIZES, strict=True):
                     lo, hi = rng[name]
                     if v > hi * (1 + cfg.size_tolerance) or (
                             both and v < lo * (1 - cfg.size_tolerance)):
@@ -343,7 +346,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     if scored[1][0] - cost < cfg.decisive_m:
         return "its keypoints and the face seen do not decide the hinge side"
     params = tpl.default_params()
-    for j, name in enumerate(("L", "W")):
+    for j, name in enumerate(_SIZES):
         lo, hi = rng[name]
         a, b = sides[j]
         need = max(lo - (b - a), 0.0)
@@ -363,7 +366,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     c = sides.mean(axis=1)
     t = outline.origin + c[0] * x + c[1] * y - 0.5 * params["T"] * outline.normal
     open_sides = tuple(SIDE_NAMES[j][k] for j in range(2) for k in range(2) if not shut[j, k])
-    unmeasured = tuple(n for j, n in enumerate(("L", "W")) if not shut[j].all())
+    unmeasured = tuple(n for n in _SIZES if n in lower_bounds(open_sides))
     return Placement(np.stack([x, y, z], axis=1), t, params, open_sides, unmeasured,
                      "cell" if z @ outline.normal > 0 else "back")
 
@@ -387,9 +390,9 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
                 k = int(tie > 0)
                 if not shut[j, k]:
                     past = e * tie >= -cfg.corner_max_m  # beyond, or near, the extent seen
-                    if past:
-                        sides[j, k] = max(sides[j, k], q[i, j]) if k else min(sides[j, k],
-                                                                                 q[i, j])
+                    if past:  # the corner closes the side, at least where it lies
+                        pick = max if k else min
+                        sides[j, k] = pick(sides[j, k], q[i, j])
                         shut[j, k] = True
                         e = 0.0
             elif abs(tie) > 1e-6 and not shut[j].all():
@@ -401,9 +404,6 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
         total += d
     return total, sides, shut
 
-
-#: The parameter measured along each axis of a plate's sides (``SIDE_NAMES``).
-SIDE_PARAMS = {"x": "L", "y": "W"}
 
 
 def lower_bounds(open_sides) -> frozenset[str]:

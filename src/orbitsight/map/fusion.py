@@ -351,13 +351,15 @@ class Track:
                 mean[j], std[j] = m[0], s[0]
                 continue
             bound = np.array([n in lower_bounds(o.open_sides) for o in self.observations])
-            if bound.any():  # the object is at least as large as most of its bounds
-                if seen.any():
-                    m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads,
-                                          cfg.trim_floor_m)
-                    mean[j], std[j] = m[0], s[0]
-                mean[j] = max(mean[j] if seen.any() else -np.inf,
-                              float(np.quantile(pv[bound, j], cfg.bound_quantile)))
+            if not bound.any():
+                continue
+            # the object is at least as large as most of its bounds
+            least = float(np.quantile(pv[bound, j], cfg.bound_quantile))
+            if seen.any():
+                m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
+                mean[j], std[j] = max(m[0], least), s[0]
+            else:
+                mean[j] = least
         return mean, std
 
     def _rebased(self, o: Observation, params: dict[str, float]) -> Observation:
