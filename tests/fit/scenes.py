@@ -100,6 +100,17 @@ def detection(fr, rng, kp_sigma: float = 2.0, mask_mode: str = "dilate",
                      mask=degrade_mask(true, mask_mode, other), keypoints=kp)
 
 
+def detection_seeing(fr, keep: tuple[str, ...]) -> Detection:
+    """Detection of fr.targets[0] with a clean mask and exact keypoints, predicted only
+    for the visible ones named in ``keep``."""
+    det = detection(fr, np.random.default_rng(0), kp_sigma=0.0, mask_mode="clean",
+                    hidden_p=0.0)
+    names = get_template(det.class_name).keypoint_names
+    kp = det.keypoints.copy()
+    kp[[n not in keep for n in names], 2] = 0.0
+    return Detection(det.category_id, det.class_name, 1.0, det.mask, kp)
+
+
 def sample_params(cls: str, rng) -> dict:
     """Parameters drawn in the middle 80 % of each range."""
     tpl = get_template(cls)

@@ -10,7 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.fit import Skip, fit_object
-from orbitsight.fit.plate import face_from_colour, keep_seen_sides
+from orbitsight.fit.plate import face_from_colour
+from orbitsight.fit.sides import keep_seen_sides
 from orbitsight.map.fusion import FusionConfig, Observation, Track
 from orbitsight.refine import lift_keypoints, refine_mask
 from orbitsight.structures import Detection, ObjectEstimate
@@ -35,11 +36,7 @@ def _fit(T: np.ndarray, keep: tuple[str, ...], *, colour: bool = True, params=PA
     """fit_object on the rendered panel seen with only the keypoints ``keep`` (the first
     with depth, the others as rays), exact depth, a clean mask."""
     fr = S.render("solar_panel", params, T)
-    det = S.detection(fr, np.random.default_rng(0), kp_sigma=0.0, mask_mode="clean",
-                      hidden_p=0.0)
-    kp = det.keypoints.copy()
-    kp[[n not in keep for n in NAMES], 2] = 0.0
-    det = Detection(det.category_id, det.class_name, 1.0, det.mask, kp)
+    det = S.detection_seeing(fr, keep)
     depth = S.depth_frame(fr.depth_left)
     lifted = lift_keypoints(det, depth)
     valid = lifted.valid & np.isin(np.arange(6), [NAMES.index(keep[0])])  # one with depth
@@ -144,9 +141,10 @@ def _obs(frame, L, x, open_sides=()):
 
 
 def test_keep_seen_sides_moves_the_origin_towards_the_open_side():
-    T = keep_seen_sides(EYE, {"L": 0.8, "W": 0.7}, {"L": 1.2, "W": 0.7}, ("+x",))
+    old, new = {"L": 0.8, "W": 0.7}, {"L": 1.2, "W": 0.7}
+    T = keep_seen_sides("solar_panel", EYE, old, new, ("+x",))
     assert T[0, 3] == pytest.approx(0.2)
-    T = keep_seen_sides(EYE, {"L": 0.8, "W": 0.7}, {"L": 1.2, "W": 0.7}, ("-x", "+x"))
+    T = keep_seen_sides("solar_panel", EYE, old, new, ("-x", "+x"))
     assert T[0, 3] == 0.0
 
 

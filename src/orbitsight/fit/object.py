@@ -14,6 +14,7 @@ import numpy as np
 from orbitsight.catalog import get_template
 from orbitsight.errors import OrbitsightError, TemplateError
 from orbitsight.eval.pose_error import rotation_error_deg
+from orbitsight.fit.bar import BarConfig, along_line, foot_turn, measure_bar, place_bar
 from orbitsight.fit.cloud import (
     cloud_hypotheses,
     extent_mask,
@@ -213,6 +214,10 @@ class FitConfig:
     """Classes placed from their plane and outline (``fit.plate``) when fewer than 3
     keypoints have depth and the frame's depth and camera are given: the solar panel,
     which a cloud-only fit shrinks to the part seen."""
+    bar: BarConfig = field(default_factory=BarConfig)
+    """Classes placed from their bar and its ends (``fit.bar``) when fewer keypoints are
+    seen than a cloud-only fit needs and the frame's depth and camera are given: the
+    handrail, whose position along its bar one keypoint does not fix."""
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
@@ -320,6 +325,10 @@ def fit_object(
                 np.zeros(5) if dist is None else np.asarray(dist, np.float64))
     if n < 3 and view is not None and tpl.name in cfg.plate.classes:
         return _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg, index, n)
+    if (n < 2 and view is not None and tpl.name in cfg.bar.classes
+            and n + int(with_rays[3].sum()) < cfg.cloud_min_seen):
+        return _bar(tpl, det, lifted, refined, pts, obs, valid, with_rays[3], view,
+                    T_world_cam, cfg, index, n, support, open_share)
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
                            with_rays, support, open_share, depth_share, view)
@@ -405,6 +414,67 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
     return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
                      rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
                      unmeasured=placed.unmeasured, face=placed.face)
+
+
+def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cfg: FitConfig,
+         index: int, n: int, support, open_share: float) -> ObjectEstimate | Skip:
+    """Fewer keypoints seen on a handrail than a cloud-only fit needs (``fit.bar``): its
+    bar from the cloud, its ends from the outline, its end or centre from the keypoints
+    with depth (``obs``, ``valid``) or seen as rays (``rays``: ``_with_rays``), the turn
+    about the bar and its height from the mounting surface."""
+    few = f"too few keypoints with depth ({n} < 3)"
+    depth, K, dist = view
+    mask = np.asarray(refined.mask, bool)
+    if not mask.any():
+        mask = np.asarray(det.mask, bool)
+    open_space = cfg.support is not None and open_share >= cfg.support.open_share
+    bar = measure_bar(tpl.name, mask, pts, K, dist, depth, cfg.bar, own_mask=det.mask,
+                      mounted=not open_space)
+    if isinstance(bar, str):
+        return Skip(f"{few}, and the bar fit: {bar}", index)
+    kp_s = np.full(len(valid), np.nan)
+    kp_s[valid] = (obs[valid] - bar.point) @ bar.axis
+    if rays.any():
+        ray = np.asarray(lifted.rays, np.float64)[rays]
+        ray = ray / np.linalg.norm(ray, axis=1, keepdims=True)
+        kp_s[rays] = along_line(ray, bar.point, bar.axis)[0]
+    placed = place_bar(tpl.name, bar, kp_s, cfg.bar)
+    if isinstance(placed, str):
+        return Skip(f"{few}, and the bar fit: {placed}", index)
+    if cfg.support is None or support is None:
+        return Skip(f"{few}, and the bar fit: no surface around it was given", index)
+    spec = SUPPORT_PARAM[tpl.name]
+    params = {**tpl.default_params(), **placed.params}
+    z = bar.toward
+    if open_space:  # no surface to turn it and measure its height: a foot does
+        feet = valid & np.isin(tpl.keypoint_names, spec.base_keypoints)
+        turned = foot_turn(tpl.name, obs[feet], bar)
+        if turned is None:
+            return Skip(f"{few}, and the bar fit: in open space, and no foot seen with "
+                        "depth turns it", index)
+        z, params[spec.param] = turned
+    z = z - (z @ placed.x) * placed.x
+    z /= np.linalg.norm(z)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([placed.x, np.cross(z, placed.x), z])
+    T[:3, 3] = placed.centre - (params[spec.param] + spec.axis_offset_m) * z
+    extra = {"foot_height": True}
+    if not open_space:
+        moved = onto_support(tpl.name, T, params, support, cfg.support)
+        if moved is None:
+            return Skip(f"{few}, and the bar fit: its mounting surface is not found", index)
+        T, params, extra = moved
+    x = np.array([params[k] for k in tpl.param_names], np.float64)
+    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
+    sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - T[:3, 3]) @ T[:3, :3])
+    med = float(np.median(np.abs(sdf)))
+    if med > cfg.max_median_m:
+        return Skip(f"{few}, and the bar fit does not fit the cloud (median |sdf| "
+                    f"{med:.3f} m, limit {cfg.max_median_m:.3f} m)", index)
+    best = JointResult(T, params, 0.0, float(np.sqrt(np.mean(sdf**2))), med, 0, True)
+    return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
+                     rays_used=int(rays.sum()), open_sides=list(placed.open_sides),
+                     unmeasured=placed.unmeasured, **extra)
 
 
 def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig):

@@ -36,12 +36,11 @@ import numpy as np
 from orbitsight.camera import normalized_coords
 from orbitsight.catalog import get_template
 from orbitsight.errors import OrbitsightError
+from orbitsight.fit.sides import lower_bounds
 
 #: Names of the sides in ``extra['open_sides']``, axis by axis and low side first.
 SIDE_NAMES = (("-x", "+x"), ("-y", "+y"))
-#: The parameter measured along each axis of a plate's sides.
-SIDE_PARAMS = {"x": "L", "y": "W"}
-_SIZES = tuple(SIDE_PARAMS.values())  # ("L", "W"), in axis order
+_SIZES = ("L", "W")  # the parameters measured along the plate's x and y
 
 
 @dataclass(frozen=True)
@@ -172,22 +171,33 @@ def _on_plane(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, origin: np.ndarra
     return plane_crossings(np.concatenate([xy, np.ones((len(xy), 1))], axis=1), origin, normal)
 
 
-def _occluders(mask: np.ndarray, depth: np.ndarray | None, K, dist, origin, normal,
-               cfg: PlateConfig) -> np.ndarray:
-    """(H, W) bool: pixels within ``occluder_px`` of a surface outside the mask nearer
-    than the plane by ``occluder_m``."""
+def occluders(mask: np.ndarray, depth: np.ndarray | None, z_at, px: int, m: float,
+              others=None) -> np.ndarray:
+    """(H, W) bool: pixels within ``px`` of a surface outside the mask nearer than the
+    object by ``m``; ``z_at`` maps (M, 2) pixels to the object's (M,) depth there, and
+    ``others``, if given, maps (M, 2) pixels and their (M,) depths to whether they are
+    another surface's (not the object's own, which stereo spreads past its mask)."""
     out = np.zeros(mask.shape, np.uint8)
     if depth is None:
         return out.astype(bool)
-    k = np.ones((2 * cfg.occluder_px + 1,) * 2, np.uint8)
+    k = np.ones((2 * px + 1,) * 2, np.uint8)
     ring = cv2.dilate(mask.astype(np.uint8), k).astype(bool) & ~mask
     ys, xs = np.nonzero(ring)
-    z_plane = _on_plane(np.stack([xs, ys], axis=1), K, dist, origin, normal)[:, 2]
+    z_obj = z_at(np.stack([xs, ys], axis=1))
     z = depth[ys, xs]
     with np.errstate(invalid="ignore"):
-        near = np.isfinite(z) & (z > 0) & (z < z_plane - cfg.occluder_m)
+        near = np.isfinite(z) & (z > 0) & (z < z_obj - m)
+    if others is not None and near.any():
+        near[near] = others(np.stack([xs[near], ys[near]], axis=1), z[near])
     out[ys[near], xs[near]] = 1
     return cv2.dilate(out, k).astype(bool)
+
+
+def on_border(uv: np.ndarray, shape: tuple[int, ...], px: int) -> np.ndarray:
+    """(M,) bool: the (M, 2) pixels within ``px`` of the border of an image of ``shape``."""
+    h, w = shape[:2]
+    return ((uv[:, 0] <= px) | (uv[:, 1] <= px) | (uv[:, 0] >= w - 1 - px)
+            | (uv[:, 1] >= h - 1 - px))
 
 
 def measure_outline(mask: np.ndarray, points: np.ndarray, K: np.ndarray, dist: np.ndarray,
@@ -207,17 +217,15 @@ def measure_outline(mask: np.ndarray, points: np.ndarray, K: np.ndarray, dist: n
     contours = [c.reshape(-1, 2) for c in contours if len(c) >= 4 * s + 4]
     if not contours:
         return "its outline is too short"
-    occluded = _occluders(mask, depth, K, dist, origin, normal, cfg)
+    occluded = occluders(mask, depth,
+                         lambda uv: _on_plane(uv, K, dist, origin, normal)[:, 2],
+                         cfg.occluder_px, cfg.occluder_m)
     e1 = np.cross(normal, [0.0, 1.0, 0.0] if abs(normal[1]) < 0.9 else [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
     basis = np.stack([e1, np.cross(normal, e1)])
-    h, w = mask.shape
-    b = cfg.border_px
     parts = []  # per contour of the mask (an occluder can split it): points, steps, edge
     for c in contours:
-        own = ~((c[:, 0] <= b) | (c[:, 1] <= b) | (c[:, 0] >= w - 1 - b)
-                | (c[:, 1] >= h - 1 - b))
-        own &= ~occluded[c[:, 1], c[:, 0]]
+        own = ~on_border(c, mask.shape, cfg.border_px) & ~occluded[c[:, 1], c[:, 0]]
         uv = (_on_plane(c, K, dist, origin, normal) - origin) @ basis.T
         fin = np.all(np.isfinite(uv), axis=1)
         ok = own & fin
@@ -366,7 +374,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     c = sides.mean(axis=1)
     t = outline.origin + c[0] * x + c[1] * y - 0.5 * params["T"] * outline.normal
     open_sides = tuple(SIDE_NAMES[j][k] for j in range(2) for k in range(2) if not shut[j, k])
-    unmeasured = tuple(n for n in _SIZES if n in lower_bounds(open_sides))
+    unmeasured = tuple(n for n in _SIZES if n in lower_bounds(class_name, open_sides))
     return Placement(np.stack([x, y, z], axis=1), t, params, open_sides, unmeasured,
                      "cell" if z @ outline.normal > 0 else "back")
 
@@ -403,24 +411,3 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
             return float("inf"), sides, shut
         total += d
     return total, sides, shut
-
-
-
-def lower_bounds(open_sides) -> frozenset[str]:
-    """Parameters that ``open_sides`` (``extra['open_sides']``) leave a lower bound."""
-    return frozenset(SIDE_PARAMS[s[1]] for s in open_sides)
-
-
-def keep_seen_sides(T_obj: np.ndarray, params: dict[str, float], new: dict[str, float],
-                    open_sides) -> np.ndarray:
-    """(4, 4) ``T_obj`` (plate to any frame) with its sides' parameters changed from
-    ``params`` to ``new`` and the sides seen kept where they were: along an axis with
-    one open side the origin moves towards it by half the change; with both open (or
-    none) it stays."""
-    T = np.array(T_obj, np.float64, copy=True)
-    for j, axis in enumerate(("x", "y")):
-        name = SIDE_PARAMS[axis]
-        lo, hi = f"-{axis}" in open_sides, f"+{axis}" in open_sides
-        if lo != hi:
-            T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * (new[name] - params[name])
-    return T

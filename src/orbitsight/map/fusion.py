@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
 from orbitsight.eval.pose_error import symmetry_group
-from orbitsight.fit.plate import keep_seen_sides, lower_bounds
+from orbitsight.fit.sides import keep_seen_sides, lower_bounds
 from orbitsight.fit.support import SUPPORT_PARAM, keep_seen_part
 from orbitsight.map.types import MapObject
 from orbitsight.structures import ObjectEstimate
@@ -125,9 +125,10 @@ class Observation:
     mounted class's height with neither its base nor a surface seen, a plate's length
     or width with a side out of view)."""
     open_sides: frozenset[str] = frozenset()
-    """A plate's sides not seen (``ObjectEstimate.extra['open_sides']``, ``fit.plate``):
-    its parameters along them are lower bounds, and its sides seen stay where they
-    were seen when the fused parameters move them."""
+    """The sides of a target seen in part that were not seen
+    (``ObjectEstimate.extra['open_sides']``: ``fit.plate``, ``fit.bar``): its parameters
+    along them are lower bounds, and its sides seen stay where they were seen when the
+    fused parameters move them."""
 
 
 @lru_cache(maxsize=64)
@@ -332,7 +333,7 @@ class Track:
 
     def _lower_bounds(self, names: list[str]) -> tuple[str, ...]:
         """Parameters that every observation holds as a lower bound."""
-        bounds = [lower_bounds(o.open_sides) for o in self.observations]
+        bounds = [lower_bounds(self.class_name, o.open_sides) for o in self.observations]
         return tuple(n for n in names if all(n in b for b in bounds))
 
     def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +351,8 @@ class Track:
                 m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
                 mean[j], std[j] = m[0], s[0]
                 continue
-            bound = np.array([n in lower_bounds(o.open_sides) for o in self.observations])
+            bound = np.array([n in lower_bounds(self.class_name, o.open_sides)
+                              for o in self.observations])
             if not bound.any():
                 continue
             # the object is at least as large as most of its bounds
@@ -366,16 +368,17 @@ class Track:
         """``o`` at the fused parameters with the part it saw kept where it saw it: a
         mounted class's bar (a handrail's) stays, its origin moves onto the fused height
         (by that height's error for a frame that measured it, by the fit's guess less
-        the fused height for one that did not: ``Observation.unmeasured``); a plate's
-        sides seen stay (``Observation.open_sides``, ``fit.plate.keep_seen_sides``)."""
+        the fused height for one that did not: ``Observation.unmeasured``); the sides of
+        a target seen in part stay where they were seen (``Observation.open_sides``,
+        ``fit.sides.keep_seen_sides``)."""
+        T = o.T_world_obj
         if o.open_sides:
-            return replace(o, T_world_obj=keep_seen_sides(o.T_world_obj, o.params, params,
-                                                           o.open_sides))
+            T = keep_seen_sides(self.class_name, T, o.params, params, o.open_sides)
         spec = SUPPORT_PARAM.get(self.class_name)
-        if spec is None:
+        if spec is not None:
+            T = keep_seen_part(self.class_name, T, o.params[spec.param], params[spec.param])
+        if T is o.T_world_obj:
             return o
-        T = keep_seen_part(self.class_name, o.T_world_obj, o.params[spec.param],
-                           params[spec.param])
         return replace(o, T_world_obj=T)
 
 

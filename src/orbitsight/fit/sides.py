@@ -1,0 +1,42 @@
+"""The sides of a target seen in part: which parameter each side bounds, and how the
+map moves a target whose parameter changes with its seen sides kept in place.
+
+A target cut by the image border or hidden in part (a solar panel, ``fit.plate``; a
+handrail, ``fit.bar``) is measured where its own edge is seen.  Along an axis where
+one side is not seen (*open*), the extent seen is a lower bound of the parameter
+measured along that axis.  ``ObjectEstimate.extra['open_sides']`` names the open
+sides as '-x', '+x', '-y', '+y' in the target's frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SIDE_PARAMS: dict[str, dict[str, str]] = {
+    "solar_panel": {"x": "L", "y": "W"},
+    "handrail": {"x": "A"},
+}
+"""Per class, the parameter measured between the two sides of each axis: a panel's
+length and width; a handrail's distance between its standoffs, which its bar
+overhangs by the same amount at both ends."""
+
+
+def lower_bounds(class_name: str, open_sides) -> frozenset[str]:
+    """Parameters that ``open_sides`` (``extra['open_sides']``) leave a lower bound."""
+    params = SIDE_PARAMS.get(class_name, {})
+    return frozenset(params[s[1]] for s in open_sides if s[1] in params)
+
+
+def keep_seen_sides(class_name: str, T_obj: np.ndarray, params: dict[str, float],
+                    new: dict[str, float], open_sides) -> np.ndarray:
+    """(4, 4) ``T_obj`` (target to any frame) with its sides' parameters changed from
+    ``params`` to ``new`` and the sides seen kept where they were: along an axis with
+    one open side the origin moves towards it by half the change; with both open (or
+    none) it stays."""
+    T = np.array(T_obj, np.float64, copy=True)
+    for axis, name in SIDE_PARAMS.get(class_name, {}).items():
+        j = "xyz".index(axis)
+        lo, hi = f"-{axis}" in open_sides, f"+{axis}" in open_sides
+        if lo != hi:
+            T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * (new[name] - params[name])
+    return T
