@@ -73,11 +73,17 @@
 #   f994002   seed 94002, 60 frames
 #   f994003   seed 94003, 60 frames, one moving object
 # SET=fresh10: three more, fixed at the seventeenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f1094NNN);
-# develop nothing on them:
+# generated, and run once on the eighteenth session's final code (blocks
+# map-f1094NNN); from then on they are no longer held out:
 #   f1094101  seed 94101, 60 frames, one moving object
 #   f1094102  seed 94102, 60 frames
 #   f1094103  seed 94103, 60 frames, one moving object
+# SET=fresh11: three more, fixed at the eighteenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f1194NNN);
+# develop nothing on them:
+#   f1194201  seed 94201, 60 frames, one moving object
+#   f1194202  seed 94202, 60 frames
+#   f1194203  seed 94203, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -107,10 +113,12 @@ elif [ "$SET" = fresh9 ]; then
   RUNS=$'f994001 94001 60 1\nf994002 94002 60 0\nf994003 94003 60 1'
 elif [ "$SET" = fresh10 ]; then
   RUNS=$'f1094101 94101 60 1\nf1094102 94102 60 0\nf1094103 94103 60 1'
+elif [ "$SET" = fresh11 ]; then
+  RUNS=$'f1194201 94201 60 1\nf1194202 94202 60 0\nf1194203 94203 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9 or fresh10, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10 or fresh11, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do

@@ -41,7 +41,7 @@ def _render(T: np.ndarray, mounted: bool = True):
     return render_frame(Scene.from_objects(objs, EYE, effects=None, stars=False), S.RIG, 0)
 
 
-def _fit(T: np.ndarray, keep: tuple[str, ...], mounted: bool = True):
+def _fit(T: np.ndarray, keep: tuple[str, ...], mounted: bool = True, ring: bool = True):
     """fit_object on the rendered rail seen with only the keypoints ``keep`` (with
     depth), exact depth, a clean mask."""
     fr = _render(T, mounted)
@@ -50,6 +50,8 @@ def _fit(T: np.ndarray, keep: tuple[str, ...], mounted: bool = True):
     lifted = lift_keypoints(det, depth)
     refined = refine_mask(det, depth, lifted)
     support, open_share = ring_support(det.mask, depth.points_cam, fr.left_rgb, depth.source)
+    if not ring:  # a mounted rail whose surface is not found
+        support, open_share = np.zeros((0, 3)), 0.0
     return fit_object(det, lifted, refined, EYE, support=support, open_share=open_share,
                       depth=depth, K=S.RIG.K_left, dist=S.RIG.dist_left, image=fr.left_rgb)
 
@@ -85,7 +87,7 @@ def test_a_rail_cut_by_the_border_keeps_its_seen_end_and_bounds_its_length():
     assert min(np.linalg.norm(e - true_end) for e in ends) < 0.02
 
 
-def test_a_rail_in_open_space_is_turned_by_its_foot_and_skipped_without_one():
+def test_a_rail_with_no_surface_is_turned_by_its_foot_and_skipped_without_one():
     T = _pose(turn_deg=80.0)  # seen from below its bar: its feet in view
     est = _fit(T, ("foot_b",), mounted=False)
     assert not isinstance(est, Skip), est
@@ -93,13 +95,21 @@ def test_a_rail_in_open_space_is_turned_by_its_foot_and_skipped_without_one():
     rot, trans = _errors(est, T)
     assert rot < 3.0 and trans < 0.02, (rot, trans)
     assert abs(est.params["S"] - PARAMS["S"]) < 0.01
+    est = _fit(T, ("foot_b",), mounted=False, ring=False)  # mounted, no surface found
+    assert not isinstance(est, Skip) and est.extra["foot_height"], est
     est = _fit(_pose(turn_deg=100.0), ("grip",), mounted=False)  # feet hidden
-    assert isinstance(est, Skip) and "no foot seen with depth" in est.reason
+    assert isinstance(est, Skip) and "in open space, and no foot seen" in est.reason
 
 
-def test_no_keypoint_and_an_end_out_of_view_is_a_stated_skip():
-    est = _fit(_pose(shift=-0.6), ())
-    assert isinstance(est, Skip) and "an end of its bar out of view" in est.reason
+def test_with_no_keypoint_the_end_seen_places_the_rail():
+    T = _pose(shift=-0.6)
+    est = _fit(T, ())
+    assert not isinstance(est, Skip), est
+    assert len(est.extra["open_sides"]) == 1 and est.extra["keypoints_used"] == 0
+    R, t = est.T_cam_obj[:3, :3], est.T_cam_obj[:3, 3]
+    true_end = T[:3, 3] + T[:3, 0] * (PARAMS["A"] / 2 + OVER)
+    ends = [t + sign * R[:, 0] * (est.params["A"] / 2 + OVER) for sign in (-1, 1)]
+    assert min(np.linalg.norm(e - true_end) for e in ends) < 0.02
 
 
 def _bar(lo: float, hi: float, closed=(True, True)) -> Bar:
@@ -141,7 +151,7 @@ def test_inconsistent_or_uncatalogued_bars_are_refused():
     assert "lie off" in place_bar("handrail", _bar(-0.3, 0.3), _kp(foot_a=0.0))
     assert "longer" in place_bar("handrail", _bar(-0.6, 0.6), _kp())
     assert "shorter" in place_bar("handrail", _bar(-0.1, 0.1), _kp())
-    assert "out of view" in place_bar("handrail", _bar(-0.3, 0.3, (True, False)), _kp())
+    assert "neither end" in place_bar("handrail", _bar(-0.3, 0.3, (False, False)), _kp())
 
 
 def test_the_map_keeps_a_rails_seen_end_when_its_length_grows():

@@ -22,8 +22,9 @@ where it is seen, as a panel is (``fit.plate``):
    the bar are the two labellings of the symmetric rail, and the one the keypoints fit
    best is kept;
 4. the turn about the bar and the standoff height S come from the mounting surface
-   around the rail (``fit.support.onto_support``); in open space, from a foot seen with
-   depth (``foot_turn``); without either the rail is skipped.
+   around the rail (``fit.support.onto_support``); in open space, or where no surface
+   is found, from a foot seen with depth (``foot_turn``); without either the rail is
+   skipped.
 
 An open end leaves A unmeasured (``ObjectEstimate.extra['unmeasured']``) and is listed
 in ``extra['open_sides']`` ('-x', '+x'), so that the map keeps the seen end where it
@@ -266,8 +267,8 @@ def place_bar(class_name: str, bar: Bar, kp_s: np.ndarray, cfg: BarConfig = BarC
     slope, over = _layout(class_name)
     kp_s = np.asarray(kp_s, np.float64)
     seen = np.isfinite(kp_s)
-    if not seen.any() and not bar.closed.all():
-        return "no keypoint seen and an end of its bar out of view"
+    if not seen.any() and not bar.closed.any():
+        return "no keypoint seen and neither end of its bar"
     scored = []
     for sign in (1.0, -1.0):
         ends = np.sort([sign * bar.lo, sign * bar.hi])
@@ -342,8 +343,8 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, over: float, ends: np.ndarr
 
 def foot_turn(class_name: str, feet: np.ndarray, bar: Bar
               ) -> tuple[np.ndarray, float] | None:
-    """((3,) unit +z, height) of a rail in open space, which has no surface to turn it
-    or measure its height on: its standoffs run from the bar to its feet (-z), and the
+    """((3,) unit +z, height) of a rail with no surface found to turn it or measure its
+    height on: its standoffs run from the bar to its feet (-z), and the
     (m, 3) camera-frame ``feet`` seen with depth that lie as far from the axis as a
     catalog standoff reaches give both.  None without one.
 

@@ -445,25 +445,29 @@ def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
         return Skip(f"{few}, and the bar fit: no surface around it was given", index)
     spec = SUPPORT_PARAM[tpl.name]
     params = {**tpl.default_params(), **placed.params}
-    z = bar.toward
-    if open_space:  # no surface to turn it and measure its height: a foot does
+
+    def frame(z):
+        z = z - (z @ placed.x) * placed.x
+        z /= np.linalg.norm(z)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([placed.x, np.cross(z, placed.x), z])
+        T[:3, 3] = placed.centre - (params[spec.param] + spec.axis_offset_m) * z
+        return T
+
+    # turned, and its height measured, by the surface it is mounted on, else by a foot
+    moved = None if open_space else onto_support(tpl.name, frame(bar.toward), params,
+                                                 support, cfg.support)
+    if moved is not None:
+        T, params, extra = moved
+    else:
         feet = valid & np.isin(tpl.keypoint_names, spec.base_keypoints)
         turned = foot_turn(tpl.name, obs[feet], bar)
         if turned is None:
-            return Skip(f"{few}, and the bar fit: in open space, and no foot seen with "
-                        "depth turns it", index)
+            where = "in open space" if open_space else "its mounting surface is not found"
+            return Skip(f"{few}, and the bar fit: {where}, and no foot seen with depth "
+                        "turns it", index)
         z, params[spec.param] = turned
-    z = z - (z @ placed.x) * placed.x
-    z /= np.linalg.norm(z)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([placed.x, np.cross(z, placed.x), z])
-    T[:3, 3] = placed.centre - (params[spec.param] + spec.axis_offset_m) * z
-    extra = {"foot_height": True}
-    if not open_space:
-        moved = onto_support(tpl.name, T, params, support, cfg.support)
-        if moved is None:
-            return Skip(f"{few}, and the bar fit: its mounting surface is not found", index)
-        T, params, extra = moved
+        T, extra = frame(z), {"foot_height": True}
     x = np.array([params[k] for k in tpl.param_names], np.float64)
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
     sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - T[:3, 3]) @ T[:3, :3])
