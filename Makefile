@@ -56,9 +56,11 @@ eval-map: $(STAMP)
 # the fifteenth's final code (93801-93803), blocks map-f793801 ..., and on three fixed
 # at the fifteenth's end and run once on the sixteenth's final code (93901-93903),
 # blocks map-f893901 ..., and on three fixed at the sixteenth's end and run once on
-# the seventeenth's final code (94001-94003), blocks map-f994001 ...; about 5 minutes
-# each.  SET=fresh10 (94101-94103, fixed at the seventeenth's end) is held out: run it
-# once, on a final code, with `SET=fresh10 bash scripts/eval_map.sh`.
+# the seventeenth's final code (94001-94003), blocks map-f994001 ..., and on three
+# fixed at the seventeenth's end and run once on the eighteenth's final code
+# (94101-94103), blocks map-f1094101 ...; about 5 minutes each.  SET=fresh11
+# (94201-94203, fixed at the eighteenth's end) is held out: run it once, on a final
+# code, with `SET=fresh11 bash scripts/eval_map.sh`.
 eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh bash scripts/eval_map.sh
@@ -70,6 +72,7 @@ eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=fresh7 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh8 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh9 bash scripts/eval_map.sh
+	PY=$(PY) OUT=$(OUT) SET=fresh10 bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export
