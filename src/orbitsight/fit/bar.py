@@ -79,9 +79,10 @@ class BarConfig:
     end_quantile: float = 0.01
     """The bar's ends seen: this quantile of its points along it, and one less it."""
     end_reach_m: float = 0.03
-    """Outline pixels within this of an end's face seen (and ``end_slack_px`` more: a
-    mask is dilated or eroded by a few pixels) are the end's outline ..."""
+    """Outline pixels within this of an end's face seen (and ``end_slack_px`` more) are
+    the end's outline ..."""
     end_slack_px: float = 4.0
+    """... pixels: a mask is dilated or eroded by a few."""
     min_end_points: int = 3
     """An end is closed when at least this many outline points lie on it ..."""
     min_own_share: float = 0.9
