@@ -8,7 +8,7 @@ import pytest
 import scenes as S
 import trimesh
 
-from orbitsight.fit import Skip, fit_object
+from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.bar import Bar, place_bar
 from orbitsight.fit.sides import keep_seen_sides, lower_bounds
 from orbitsight.fit.support import ring_support
@@ -41,19 +41,27 @@ def _render(T: np.ndarray, mounted: bool = True):
     return render_frame(Scene.from_objects(objs, EYE, effects=None, stars=False), S.RIG, 0)
 
 
-def _fit(T: np.ndarray, keep: tuple[str, ...], mounted: bool = True, ring: bool = True):
+def _fit(T: np.ndarray, keep: tuple[str, ...], mounted: bool = True, ring: bool = True,
+         depth_for: tuple[str, ...] | None = None, cfg: FitConfig | None = None):
     """fit_object on the rendered rail seen with only the keypoints ``keep`` (with
-    depth), exact depth, a clean mask."""
+    depth, or only those in ``depth_for`` and the others as rays), exact depth, a clean
+    mask."""
     fr = _render(T, mounted)
     det = S.detection_seeing(fr, keep)
     depth = S.depth_frame(fr.depth_left)
     lifted = lift_keypoints(det, depth)
+    if depth_for is not None:
+        valid = lifted.valid & np.isin(NAMES, depth_for)
+        lifted = type(lifted)(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
+                              np.where(valid, lifted.weight, 0.0), lifted.rays,
+                              lifted.presence)
     refined = refine_mask(det, depth, lifted)
     support, open_share = ring_support(det.mask, depth.points_cam, fr.left_rgb, depth.source)
     if not ring:  # a mounted rail whose surface is not found
         support, open_share = np.zeros((0, 3)), 0.0
-    return fit_object(det, lifted, refined, EYE, support=support, open_share=open_share,
-                      depth=depth, K=S.RIG.K_left, dist=S.RIG.dist_left, image=fr.left_rgb)
+    return fit_object(det, lifted, refined, EYE, cfg or FitConfig(), support=support,
+                      open_share=open_share, depth=depth, K=S.RIG.K_left,
+                      dist=S.RIG.dist_left, image=fr.left_rgb)
 
 
 def _errors(est, T: np.ndarray) -> tuple[float, float]:
@@ -110,6 +118,22 @@ def test_with_no_keypoint_the_end_seen_places_the_rail():
     true_end = T[:3, 3] + T[:3, 0] * (PARAMS["A"] / 2 + OVER)
     ends = [t + sign * R[:, 0] * (est.params["A"] / 2 + OVER) for sign in (-1, 1)]
     assert min(np.linalg.norm(e - true_end) for e in ends) < 0.02
+
+
+def test_with_stereo_one_keypoint_with_depth_and_a_ray_go_to_the_bar_fit():
+    """A ray makes up the cloud-only fit's 2 keypoints seen, but with stereo depth that
+    fit is unreliable (FitConfig.bar_min_depth_stereo); with a sensor's it is kept."""
+    T = _pose()
+    stereo = FitConfig().for_depth("stereo")
+    assert stereo.bar_min_depth == 2 and FitConfig().for_depth("sensor").bar_min_depth == 0
+    est = _fit(T, ("end_b", "grip"), depth_for=("end_b",),
+               cfg=FitConfig(bar_min_depth=2))
+    assert not isinstance(est, Skip) and est.extra.get("outline"), est
+    assert est.extra["rays_used"] == 1
+    rot, trans = _errors(est, T)
+    assert rot < 3.0 and trans < 0.02, (rot, trans)
+    est = _fit(T, ("end_b", "grip"), depth_for=("end_b",))
+    assert not isinstance(est, Skip) and est.extra.get("cloud_only"), est
 
 
 def _bar(lo: float, hi: float, closed=(True, True)) -> Bar:

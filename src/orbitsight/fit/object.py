@@ -218,6 +218,14 @@ class FitConfig:
     """Classes placed from their bar and its ends (``fit.bar``) when fewer keypoints are
     seen than a cloud-only fit needs and the frame's depth and camera are given: the
     handrail, whose position along its bar one keypoint does not fix."""
+    bar_min_depth: int = 0
+    """A class of ``bar.classes`` with fewer keypoints with depth than this goes to the
+    bar fit even where rays make up the 2 keypoints a cloud-only fit needs."""
+    bar_min_depth_stereo: int = 2
+    """``bar_min_depth`` with stereo depth (``for_depth``).  Measured on every 4th frame
+    of the 40 map runs with a handrail (docs/fitting.md section 10): stereo cloud-only
+    fits of rails with 1 keypoint with depth and a ray were 10.6 degrees and 22 mm off
+    at the median, 12 of 39 more than 5 cm; with RGB-D, 2.4 degrees and 8 mm."""
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
@@ -247,6 +255,8 @@ class FitConfig:
             cfg = replace(cfg, cloud_only=self.cloud_only_sensor)
         if source == "sensor":
             cfg = replace(cfg, keypoint_weights=self.keypoint_weights_sensor)
+        if source == "stereo":
+            cfg = replace(cfg, bar_min_depth=self.bar_min_depth_stereo)
         if source == "stereo" and cfg.support is not None:
             cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2))
         return cfg
@@ -326,7 +336,7 @@ def fit_object(
     if n < 3 and view is not None and tpl.name in cfg.plate.classes:
         return _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg, index, n)
     if (n < 2 and view is not None and tpl.name in cfg.bar.classes
-            and n + int(with_rays[3].sum()) < cfg.cloud_min_seen):
+            and (n + int(with_rays[3].sum()) < cfg.cloud_min_seen or n < cfg.bar_min_depth)):
         return _bar(tpl, det, lifted, refined, pts, obs, valid, with_rays[3], view,
                     T_world_cam, cfg, index, n, support, open_share)
     if n < 2:
