@@ -411,16 +411,11 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
                          cfg.plate)
     if isinstance(placed, str):
         return Skip(f"{few}, and the outline fit: {placed}", index)
-    x = np.array([placed.params[k] for k in tpl.param_names], np.float64)
-    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
-    sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - placed.t) @ placed.R)
-    med = float(np.median(np.abs(sdf)))
-    if med > cfg.max_median_m:
-        return Skip(f"{few}, and the outline fit does not fit the cloud (median |sdf| "
-                    f"{med:.3f} m, limit {cfg.max_median_m:.3f} m)", index)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = placed.R, placed.t
-    best = JointResult(T, placed.params, 0.0, float(np.sqrt(np.mean(sdf**2))), med, 0, True)
+    best = _measured(tpl, T, placed.params, pts, cfg)
+    if best.median_abs_sdf_m > cfg.max_median_m:
+        return Skip(f"{few}, and the outline fit {_off_cloud(best, cfg)}", index)
     return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
                      rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
                      unmeasured=placed.unmeasured, face=placed.face)
@@ -478,17 +473,28 @@ def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
                         "turns it", index)
         z, params[spec.param] = turned
         T, extra = frame(z), {"foot_height": True}
-    x = np.array([params[k] for k in tpl.param_names], np.float64)
-    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
-    sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - T[:3, 3]) @ T[:3, :3])
-    med = float(np.median(np.abs(sdf)))
-    if med > cfg.max_median_m:
-        return Skip(f"{few}, and the bar fit does not fit the cloud (median |sdf| "
-                    f"{med:.3f} m, limit {cfg.max_median_m:.3f} m)", index)
-    best = JointResult(T, params, 0.0, float(np.sqrt(np.mean(sdf**2))), med, 0, True)
+    best = _measured(tpl, T, params, pts, cfg)
+    if best.median_abs_sdf_m > cfg.max_median_m:
+        return Skip(f"{few}, and the bar fit {_off_cloud(best, cfg)}", index)
     return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
                      rays_used=int(rays.sum()), open_sides=list(placed.open_sides),
                      unmeasured=placed.unmeasured, **extra)
+
+
+def _measured(tpl, T: np.ndarray, params: dict[str, float], pts: np.ndarray,
+              cfg: FitConfig) -> JointResult:
+    """A placement measured rather than fitted (``_plate``, ``_bar``) as a JointResult,
+    with the signed distances of the refined points (the joint fit's subset) to it."""
+    x = np.array([params[k] for k in tpl.param_names], np.float64)
+    sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
+    sdf = parametric_sdf(tpl.name, cfg.joint.lod).sdf(x, (sub - T[:3, 3]) @ T[:3, :3])
+    return JointResult(T, params, 0.0, float(np.sqrt(np.mean(sdf**2))),
+                       float(np.median(np.abs(sdf))), 0, True)
+
+
+def _off_cloud(best: JointResult, cfg: FitConfig) -> str:
+    return (f"does not fit the cloud (median |sdf| {best.median_abs_sdf_m:.3f} m, "
+            f"limit {cfg.max_median_m:.3f} m)")
 
 
 def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig):
