@@ -341,17 +341,22 @@ def test_read_scene_names_a_bad_file(tmp_path, scene):
         read_scene(tmp_path / "nope.json")
 
 
-def test_a_panels_lower_bounds_are_written_validated_and_read_back(tmp_path):
-    """A panel whose side was never seen: scene.json names its bounded parameters."""
+@pytest.mark.parametrize(("field", "cls", "names"), [
+    ("lower_bounds", "solar_panel", ("L",)),  # a side never seen
+    ("unmeasured", "antenna_dish", ("F",)),  # a boom never measured
+])
+def test_bounded_or_unmeasured_parameters_are_written_validated_and_read_back(
+        tmp_path, field, cls, names):
+    """scene.json names the parameters a map object holds as lower bounds or guesses."""
     from dataclasses import replace
 
-    panel = replace(map_object(1, "solar_panel", pose()), lower_bounds=("L",))
-    data = scene_dict(SceneMap(3, [panel], []))
-    assert data["objects"][0]["lower_bounds"] == ["L"]
+    obj = replace(map_object(1, cls, pose()), **{field: names})
+    data = scene_dict(SceneMap(3, [obj], []))
+    assert data["objects"][0][field] == list(names)
     assert validate_scene(data) is data
     bad = json.loads(json.dumps(data))
-    bad["objects"][0]["lower_bounds"] = "L"
+    bad["objects"][0][field] = names[0]
     with pytest.raises(SceneValidationError):
         validate_scene(bad)
-    paths = write_scene(SceneMap(3, [panel], []), tmp_path / "run")
-    assert read_scene(paths["scene.json"]).objects[0].lower_bounds == ("L",)
+    paths = write_scene(SceneMap(3, [obj], []), tmp_path / "run")
+    assert getattr(read_scene(paths["scene.json"]).objects[0], field) == names

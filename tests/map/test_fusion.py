@@ -254,3 +254,25 @@ def test_a_handrail_height_left_unmeasured_neither_votes_nor_moves_the_origin():
         assert o.params["S"] == pytest.approx(s_all, abs=1e-4)
         bar = o.T_world_obj[:3, 3] + o.T_world_obj[:3, 2] * o.params["S"]
         assert np.allclose(bar, T[:3, 3] + T[:3, 2] * 0.07, atol=1e-4)
+
+
+def test_a_parameter_no_frame_measured_is_listed_with_the_catalogs_spread():
+    # a dish placed from its rim in every frame, its feed never seen: F is the default
+    T = S.pose([0.3, 0.1, 1.6], [0.2, -0.4, 0.1])
+    lo, hi = get_template("antenna_dish").param_ranges["F"]
+    for measured in (0, 1):
+        fusion = ObjectFusion()
+        for f in range(6):
+            e = S.estimate("antenna_dish", T, params={"D": 0.7, "F": 0.425 if f >= measured
+                                                       else 0.4})
+            if f >= measured:
+                e.extra["unmeasured"] = ("F",)
+            fusion.update(f, [e])
+        (o,) = fusion.objects()
+        if measured:  # one frame measured it: a value, with its observed spread
+            assert o.unmeasured == () and o.param_std["F"] < 0.02
+        else:
+            assert o.unmeasured == ("F",)
+            assert o.params["F"] == pytest.approx(0.425)
+            assert o.param_std["F"] == pytest.approx((hi - lo) / np.sqrt(12.0))
+        assert o.param_std["D"] == pytest.approx(0.0, abs=1e-9)

@@ -40,6 +40,7 @@ from orbitsight.fit.plate import (
     plane_crossings,
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
+from orbitsight.fit.rim import RimConfig, measure_rim, place_rim
 from orbitsight.fit.size import (
     SizeConfig,
     cloud_param_mask,
@@ -218,6 +219,13 @@ class FitConfig:
     """Classes placed from their bar and its ends (``fit.bar``) when fewer keypoints are
     seen than a cloud-only fit needs and the frame's depth and camera are given: the
     handrail, whose position along its bar one keypoint does not fix."""
+    rim: RimConfig = field(default_factory=RimConfig)
+    """Classes placed from their rim's ellipse (``fit.rim``) when a cloud-only fit finds
+    too little depth on them (``cloud_min_depth_share``) and the frame's depth and
+    camera are given: the antenna dish, whose face stereo barely sees."""
+    rim_after_refused: bool = True
+    """A rim class whose cloud-only fits were all found wrong (``cloud_max_backfacing``,
+    ``cloud_max_see_through``, ``cloud_max_hidden``) is placed from its rim instead."""
     bar_min_depth: int = 0
     """A class of ``bar.classes`` with fewer keypoints with depth than this goes to the
     bar fit even where rays make up the 2 keypoints a cloud-only fit needs."""
@@ -341,7 +349,7 @@ def fit_object(
                     T_world_cam, cfg, index, n, support, open_share)
     if n < 2:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share, depth_share, view)
+                           with_rays, support, open_share, depth_share, view, lifted, refined)
 
     params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     model_kp = tpl.keypoints_at(params)
@@ -356,7 +364,7 @@ def fit_object(
             starts = starts[:1]
     elif n < 3:
         return _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg, index, n,
-                           with_rays, support, open_share, depth_share, view)
+                           with_rays, support, open_share, depth_share, view, lifted, refined)
     elif obs_line:
         return Skip("keypoints collinear", index)
     else:
@@ -479,6 +487,39 @@ def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
     return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
                      rays_used=int(rays.sum()), open_sides=list(placed.open_sides),
                      unmeasured=placed.unmeasured, **extra)
+
+
+def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cfg: FitConfig,
+         index: int, n: int, few: str) -> ObjectEstimate | Skip:
+    """A dish with too little depth on its face for a cloud-only fit (``fit.rim``): its
+    boresight and centre from its rim's ellipse, D from the depth there is, F from its
+    feed keypoint (``rays``: the keypoints seen in 2-D only, ``_with_rays``)."""
+    depth, K, dist = view
+    mask = np.asarray(refined.mask, bool) if refined is not None else np.zeros(0, bool)
+    if not mask.any():
+        mask = np.asarray(det.mask, bool)
+    rim = measure_rim(mask, pts, K, dist, depth, cfg.rim)
+    if isinstance(rim, str):
+        return Skip(f"{few}, and the rim fit: {rim}", index)
+    ray = np.full((len(valid), 3), np.nan)
+    if rays.any():
+        ray[rays] = np.asarray(lifted.rays, np.float64)[rays]
+        ray[rays] /= np.linalg.norm(ray[rays], axis=1, keepdims=True)
+    placed = place_rim(tpl.name, rim, pts, obs, valid, ray, rays, cfg.rim, lod=cfg.joint.lod)
+    if isinstance(placed, str):
+        return Skip(f"{few}, and the rim fit: {placed}", index)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = placed.R, placed.t
+    best = _measured(tpl, T, placed.params, pts, cfg)
+    if best.median_abs_sdf_m > cfg.max_median_m:
+        return Skip(f"{few}, and the rim fit {_off_cloud(best, cfg)}", index)
+    why = _inconsistent(tpl, best, pts, cfg.joint, None,
+                        dict(cfg.cloud_max_see_through).get(tpl.name), view)
+    if why is not None:
+        return Skip(f"{few}, and the rim fit {why}", index)
+    return _estimate(tpl, det, best, T_world_cam, index, n, False, rim=True,
+                     rays_used=int(rays.sum()), unmeasured=placed.unmeasured,
+                     rim_margin_m=placed.margin, rim_coverage=rim.coverage)
 
 
 def _measured(tpl, T: np.ndarray, params: dict[str, float], pts: np.ndarray,
@@ -656,12 +697,14 @@ def _inconsistent(tpl, fit: JointResult, pts: np.ndarray, joint: JointConfig,
 
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
                 n: int, with_rays, support=None, open_share: float = 0.0,
-                depth_share: float = 1.0, view=None) -> ObjectEstimate | Skip:
+                depth_share: float = 1.0, view=None, lifted=None,
+                refined=None) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth: PCA hypotheses from the cloud (``fit.cloud``),
     each refined briefly (the 0-2 keypoints as constraints), the best refined fully,
     then stood on its mounting surface as a keypoint fit is (``_on_support``).
     ``depth_share``: the share of the refined mask's pixels the cloud holds; ``view``:
-    (depth (H, W), K, dist) of the frame, or None."""
+    (depth (H, W), K, dist) of the frame, or None; ``lifted``, ``refined``: for a rim
+    class (``FitConfig.rim``) with too little depth, placed from its rim instead."""
     few = f"too few keypoints with depth ({n} < 3)"
     if not (cfg.cloud_only is True or (cfg.cloud_only and tpl.name in cfg.cloud_only)):
         return Skip(few, index)
@@ -679,6 +722,9 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if seen < need:
         return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
     min_share = dict(cfg.cloud_min_depth_share).get(tpl.name, 0.0)
+    if depth_share < min_share and view is not None and tpl.name in cfg.rim.classes:
+        return _rim(tpl, det, lifted, refined, pts, obs, valid, only, view, T_world_cam, cfg,
+                    index, n, f"{few}, depth on {100 * depth_share:.0f} % of the mask")
     if depth_share < min_share:
         return Skip(f"{few}, and depth on {100 * depth_share:.0f} % of the mask (the "
                     f"cloud-only fit of {tpl.name} needs {100 * min_share:.0f} %)", index)
@@ -726,7 +772,11 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     for k in [*order, None]:
         if k is None or len(wrong) >= cfg.cloud_max_fits:
             more = f" (and {len(wrong) - 1} other fits)" if len(wrong) > 1 else ""
-            return Skip(f"{few}: the cloud-only fit {wrong[0]}{more}", index)
+            refused = f"{few}: the cloud-only fit {wrong[0]}{more}"
+            if cfg.rim_after_refused and view is not None and tpl.name in cfg.rim.classes:
+                return _rim(tpl, det, lifted, refined, pts, obs, valid, only, view,
+                            T_world_cam, cfg, index, n, refused)
+            return Skip(refused, index)
         b = brief[k]
         R = b.T_cam_obj[:3, :3]
         if any(_near_pose(tpl, b.T_cam_obj, T) for T in refused):

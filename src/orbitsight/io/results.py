@@ -52,6 +52,8 @@ def object_record(est: ObjectEstimate) -> dict:
         rec["residual_m"] = round(float(est.residual_m), 6)
     if est.extra.get("outline"):  # a plate placed from its outline (fit.plate)
         rec["open_sides"] = list(est.extra.get("open_sides", ()))
+    if est.extra.get("unmeasured"):  # parameters the fit did not measure: guesses
+        rec["unmeasured"] = list(est.extra["unmeasured"])
     return rec
 
 

@@ -119,6 +119,7 @@ def object_dict(obj: MapObject, lod: int = 2) -> dict:
         "last_frame": int(obj.last_frame),
         "moving": bool(obj.moving),
         "lower_bounds": list(obj.lower_bounds),
+        "unmeasured": list(obj.unmeasured),
     }
 
 
@@ -306,7 +307,8 @@ def _read_object(o: dict) -> MapObject:
                    for k, v in (o.get("param_std") or {}).items()},
         first_frame=int(o.get("first_frame", -1)), last_frame=int(o.get("last_frame", -1)),
         moving=bool(o.get("moving", False)),
-        lower_bounds=tuple(o.get("lower_bounds", ())))
+        lower_bounds=tuple(o.get("lower_bounds", ())),
+        unmeasured=tuple(o.get("unmeasured", ())))
 
 
 def _read_obstacle(o: dict) -> MapObstacle:

@@ -321,6 +321,12 @@ class Track:
         R, r_std = mean_rotation(Rs, w, syms, cfg)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t_mean
+        bounds = self._lower_bounds(names)
+        guessed = tuple(n for n in names if n not in bounds
+                        and all(n in o.unmeasured for o in self.observations))
+        ranges = get_template(self.class_name).param_ranges
+        for n in guessed:  # a guess is as uncertain as the catalog's range allows
+            p_std[names.index(n)] = (ranges[n][1] - ranges[n][0]) / np.sqrt(12.0)
         return MapObject(
             id=self.id, class_name=self.class_name, category_id=self.category_id,
             score=float(np.mean([o.score for o in self.observations])),
@@ -329,7 +335,7 @@ class Track:
             T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
             param_std=dict(zip(names, map(float, p_std), strict=True)),
             first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None,
-            lower_bounds=self._lower_bounds(names))
+            lower_bounds=bounds, unmeasured=guessed)
 
     def _lower_bounds(self, names: list[str]) -> tuple[str, ...]:
         """Parameters that every observation holds as a lower bound."""

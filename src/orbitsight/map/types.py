@@ -42,6 +42,11 @@ class MapObject:
     """Parameters no observation measured, only bounded from below: a solar panel's
     length or width with a side never seen (``fit.plate``); the object reaches at
     least that far."""
+    unmeasured: tuple[str, ...] = ()
+    """Parameters no observation measured nor bounded: a dish's boom length F when its
+    feed was never seen (``fit.rim``), a handrail's height with neither a base keypoint
+    nor its surface.  Their value is the fits' guess (the catalog default or the fit's
+    start), and their ``param_std`` the spread of a uniform over the catalog range."""
 
 
 @dataclass
