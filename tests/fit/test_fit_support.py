@@ -306,3 +306,13 @@ def test_a_row_of_points_along_the_rail_is_no_surface():
     args = ("handrail", T_fit, {"A": 0.5, "S": 0.075}, seam)
     assert onto_support(*args) is None
     assert onto_support(*args, SupportConfig(min_across_z=0.0)) is not None
+
+
+def test_a_surface_the_camera_sees_from_behind_is_not_the_rails():
+    # the rail's +z points away from the camera: its mounting surface would hide it
+    T_true = _pose(180.0)
+    assert T_true[:3, 2] @ -T_true[:3, 3] < 0  # the camera on the surface's far side
+    T_fit = _shifted(T_true, 0.055 - 0.075)
+    args = ("handrail", T_fit, {"A": 0.5, "S": 0.075}, _surface(T_true))
+    assert onto_support(*args) is None
+    assert onto_support(*args, SupportConfig(camera_side=False)) is not None

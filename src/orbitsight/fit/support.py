@@ -103,6 +103,10 @@ class SupportConfig:
     `make eval`, map40h, map92003 and ho93102 (both depths): the 5 under 0.05 z, all
     of map92003's stereo rail, put S 15-24 mm off; of the 244 that made S better,
     none was under 0.064 z."""
+    camera_side: bool = True
+    """A surface that puts the camera behind it, on the side away from the rail, is not
+    the rail's: f693703 frame 20, a rail seen with its surface nearly edge-on, took the
+    far side for it and was placed upside down (160 degrees off)."""
     standoff_min_points: int = 15
     """Open space (``standoff_height``): fewest refined points on the standoffs below
     the bar for S to be measured from them."""
@@ -257,6 +261,8 @@ def onto_support(class_name: str, T_cam_obj: np.ndarray, params: dict[str, float
     dist = float(n @ np.array([0.0, 0.0, axis_z]) - d)  # the bar's height above the plane
     if dist < 0:  # n pointed from the bar to the surface: turn it round
         n, d, dist = -n, -d, -dist
+    if cfg.camera_side and float(n @ (-t @ R) - d) <= 0:
+        return None  # the camera behind the surface could not see the rail on it
     x_on = q[inl, 0]
     span = float(np.subtract(*np.percentile(x_on, [95, 5]))) if len(x_on) else 0.0
     across_dir = np.cross(n, [1.0, 0.0, 0.0])
