@@ -79,11 +79,17 @@
 #   f1094102  seed 94102, 60 frames
 #   f1094103  seed 94103, 60 frames, one moving object
 # SET=fresh11: three more, fixed at the eighteenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f1194NNN);
-# develop nothing on them:
+# generated, and run once on the nineteenth session's final code (blocks
+# map-f1194NNN); from then on they are no longer held out:
 #   f1194201  seed 94201, 60 frames, one moving object
 #   f1194202  seed 94202, 60 frames
 #   f1194203  seed 94203, 60 frames, one moving object
+# SET=fresh12: three more, fixed at the nineteenth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f1294NNN);
+# develop nothing on them:
+#   f1294301  seed 94301, 60 frames, one moving object
+#   f1294302  seed 94302, 60 frames
+#   f1294303  seed 94303, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -115,10 +121,12 @@ elif [ "$SET" = fresh10 ]; then
   RUNS=$'f1094101 94101 60 1\nf1094102 94102 60 0\nf1094103 94103 60 1'
 elif [ "$SET" = fresh11 ]; then
   RUNS=$'f1194201 94201 60 1\nf1194202 94202 60 0\nf1194203 94203 60 1'
+elif [ "$SET" = fresh12 ]; then
+  RUNS=$'f1294301 94301 60 1\nf1294302 94302 60 0\nf1294303 94303 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10 or fresh11, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11 or fresh12, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
