@@ -150,3 +150,21 @@ def test_a_dish_whose_cloud_only_fits_are_all_refused_is_placed_from_its_rim():
     off = _fit(T, ("feed_tip",), keep_depth=1.0,
                cfg=replace(never, rim_after_refused=False))
     assert isinstance(off, Skip) and "back faces" in off.reason, off
+
+
+@pytest.mark.parametrize(("back", "keep", "guessed"), [
+    (True, ("mount_base", "rim_center"), True),  # the feed behind the dish
+    (False, ("rim_center", "mount_base"), False),  # no feed keypoint, but its points
+    (False, ("feed_tip", "rim_center"), False),
+])
+def test_a_dish_fit_names_f_unmeasured_when_nothing_saw_its_feed(back, keep, guessed):
+    T = _pose(35.0, back)
+    fr = S.render("antenna_dish", PARAMS, T)
+    det = S.detection_seeing(fr, keep)
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    est = fit_object(det, lifted, refine_mask(det, depth, lifted), EYE, depth=depth,
+                     K=S.RIG.K_left, dist=S.RIG.dist_left)
+    assert not isinstance(est, Skip), est
+    assert not est.extra.get("rim")
+    assert ("F" in est.extra.get("unmeasured", ())) == guessed, est.extra

@@ -223,6 +223,14 @@ class FitConfig:
     """Classes placed from their rim's ellipse (``fit.rim``) when a cloud-only fit finds
     too little depth on them (``cloud_min_depth_share``) and the frame's depth and
     camera are given: the antenna dish, whose face stereo barely sees."""
+    part_evidence: tuple[tuple[str, str, str, float, int], ...] = (
+        ("antenna_dish", "F", "feed_tip", 0.06, 10),)
+    """(class, parameter, keypoint, radius m, fewest points): a keypoint or cloud fit
+    measures the parameter only where the keypoint was fitted or that many refined
+    points lie within the radius of where the fit puts it; else ``extra['unmeasured']``
+    names it (the map leaves it out where others measured it).  A dish seen from behind
+    hides its feed, and its F stays at the fit's start (f1194201d: 0.425 against 0.257
+    in all 35 frames, nineteenth session)."""
     rim_after_refused: bool = True
     """A rim class whose cloud-only fits were all found wrong (``cloud_max_backfacing``,
     ``cloud_max_see_through``, ``cloud_max_hidden``) is placed from its rim instead."""
@@ -393,8 +401,10 @@ def fit_object(
                     f"limit {cfg.max_median_m:.3f} m)", index)
     base = _base_seen(tpl, order, inliers)
     best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
+    used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
+            if u]
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
-                     rays_used=int(only.sum()), **extra)
+                     rays_used=int(only.sum()), **_unevidenced(tpl, best, pts, used, cfg, extra))
 
 
 def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitConfig,
@@ -520,6 +530,26 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
     return _estimate(tpl, det, best, T_world_cam, index, n, False, rim=True,
                      rays_used=int(rays.sum()), unmeasured=placed.unmeasured,
                      rim_margin_m=placed.margin, rim_coverage=rim.coverage)
+
+
+def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,
+                 extra: dict) -> dict:
+    """``extra`` with ``unmeasured`` naming the parameters of ``FitConfig.part_evidence``
+    that nothing measured: their keypoint not among the ``used`` and too few of the
+    refined points ``pts`` near where the fit puts it."""
+    names = list(tpl.keypoint_names)
+    guessed = []
+    for cls, param, kp, radius, least in cfg.part_evidence:
+        if cls != tpl.name or kp in used:
+            continue
+        T = best.T_cam_obj
+        at = T[:3, :3] @ tpl.keypoints_at(best.params)[names.index(kp)] + T[:3, 3]
+        if int((np.linalg.norm(pts - at, axis=1) <= radius).sum()) < least:
+            guessed.append(param)
+    if not guessed:
+        return extra
+    return {**extra, "unmeasured": tuple(dict.fromkeys((*extra.get("unmeasured", ()),
+                                                        *guessed)))}
 
 
 def _measured(tpl, T: np.ndarray, params: dict[str, float], pts: np.ndarray,
@@ -807,5 +837,6 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
             first_med = med
         wrong.append(why)
         refused += [b.T_cam_obj, best.T_cam_obj]
+    used = [name for name, u in zip(tpl.keypoint_names, valid_r, strict=True) if u]
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
-                     rays_used=int(only.sum()), **extra)
+                     rays_used=int(only.sum()), **_unevidenced(tpl, best, pts, used, cfg, extra))
