@@ -131,14 +131,20 @@ def ellipse_conic(box) -> np.ndarray:
     return Q
 
 
+def _in_ellipse_axes(box, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (M, 2) points' coordinates along the axes of the ellipse ``box``, from its centre."""
+    (cx, cy), _, ang = box
+    th = np.radians(ang)
+    d = pts - (cx, cy)
+    return (d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th),
+            -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th))
+
+
 def ellipse_distance(box, pts: np.ndarray) -> np.ndarray:
     """(M,) distance of the (M, 2) points to the ellipse ``box`` along the ray from its
     centre (close to the true distance for the near points RANSAC counts)."""
-    (cx, cy), (w, h), ang = box
-    th = np.radians(ang)
-    d = pts - (cx, cy)
-    q1 = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
-    q2 = -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th)
+    w, h = box[1]
+    q1, q2 = _in_ellipse_axes(box, pts)
     k = np.sqrt((2 * q1 / w) ** 2 + (2 * q2 / h) ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         out = np.hypot(q1, q2) * np.abs(1.0 - 1.0 / k)
@@ -146,11 +152,8 @@ def ellipse_distance(box, pts: np.ndarray) -> np.ndarray:
 
 
 def _sector_share(box, pts: np.ndarray, sectors: int = 36) -> float:
-    (cx, cy), (w, h), ang = box
-    th = np.radians(ang)
-    d = pts - (cx, cy)
-    q1 = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
-    q2 = -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th)
+    w, h = box[1]
+    q1, q2 = _in_ellipse_axes(box, pts)
     phi = np.arctan2(q2 / h, q1 / w)
     bins = np.floor((phi + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
     return len(np.unique(bins)) / sectors
