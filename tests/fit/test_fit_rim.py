@@ -168,3 +168,21 @@ def test_a_dish_fit_names_f_unmeasured_when_nothing_saw_its_feed(back, keep, gue
     assert not isinstance(est, Skip), est
     assert not est.extra.get("rim")
     assert ("F" in est.extra.get("unmeasured", ())) == guessed, est.extra
+
+
+def test_a_dish_whose_boom_runs_out_of_view_names_f_unmeasured():
+    # the dish near the top border, its boom towards it: the feed tip out of view
+    T = _pose(35.0, shift=(0.05, -0.55), z=1.3)
+    fr = S.render("antenna_dish", PARAMS, T)
+    det = S.detection_seeing(fr, ("rim_center", "mount_base"))
+    depth = S.depth_frame(fr.depth_left)
+    lifted = lift_keypoints(det, depth, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    args = (det, lifted, refine_mask(det, depth, lifted), EYE)
+    view = {"depth": depth, "K": S.RIG.K_left, "dist": S.RIG.dist_left}
+    est = fit_object(*args, **view)
+    assert not isinstance(est, Skip), est
+    tip = est.T_cam_obj[:3, :3] @ [0.0, 0.0, est.params["F"] + 0.06] + est.T_cam_obj[:3, 3]
+    assert tip[1] / tip[2] * S.RIG.K_left[1, 1] + S.RIG.K_left[1, 2] < 10  # out of view
+    assert "F" in est.extra["unmeasured"], est.extra
+    inside = fit_object(*args, FitConfig(part_border_px=-10**6), **view)
+    assert "F" not in inside.extra.get("unmeasured", ())

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from orbitsight.camera import project
 from orbitsight.catalog import get_template
 from orbitsight.errors import OrbitsightError, TemplateError
 from orbitsight.eval.pose_error import rotation_error_deg
@@ -36,6 +37,7 @@ from orbitsight.fit.plate import (
     PlateConfig,
     face_from_colour,
     measure_outline,
+    on_border,
     place_plate,
     plane_crossings,
 )
@@ -231,6 +233,11 @@ class FitConfig:
     names it (the map leaves it out where others measured it).  A dish seen from behind
     hides its feed, and its F stays at the fit's start (f1194201d: 0.425 against 0.257
     in all 35 frames, nineteenth session)."""
+    part_border_px: int = 10
+    """... and a fit that puts the keypoint within this of the image border, or outside
+    the image, measured only the part in view (over the 82 map runs, dish fits with F
+    measured and the feed tip inside: 1078, F 0.5 % off at the median; at or over the
+    border: 160, 17.9 %, 58 over 20 %: a boom cut by the border fitted short)."""
     rim_after_refused: bool = True
     """A rim class whose cloud-only fits were all found wrong (``cloud_max_backfacing``,
     ``cloud_max_see_through``, ``cloud_max_hidden``) is placed from its rim instead."""
@@ -404,7 +411,8 @@ def fit_object(
     used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
             if u]
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
-                     rays_used=int(only.sum()), **_unevidenced(tpl, best, pts, used, cfg, extra))
+                     rays_used=int(only.sum()),
+                     **_unevidenced(tpl, best, pts, used, cfg, extra, view))
 
 
 def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitConfig,
@@ -533,10 +541,11 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
 
 
 def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,
-                 extra: dict) -> dict:
+                 extra: dict, view=None) -> dict:
     """``extra`` with ``unmeasured`` naming the parameters of ``FitConfig.part_evidence``
     that nothing measured: their keypoint not among the ``used`` and too few of the
-    refined points ``pts`` near where the fit puts it."""
+    refined points ``pts`` near where the fit puts it, or (``view``: depth, K, dist) that
+    place within ``part_border_px`` of the image border or outside it."""
     names = list(tpl.keypoint_names)
     guessed = []
     for cls, param, kp, radius, least in cfg.part_evidence:
@@ -544,7 +553,13 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
             continue
         T = best.T_cam_obj
         at = T[:3, :3] @ tpl.keypoints_at(best.params)[names.index(kp)] + T[:3, 3]
-        if int((np.linalg.norm(pts - at, axis=1) <= radius).sum()) < least:
+        cut = False
+        if view is not None:  # the part runs on out of view: what is seen is a lower bound
+            # with and without the lens distortion, which folds points far outside back in
+            uv = np.concatenate([project(view[1], d, at[None]) for d in (view[2], np.zeros(5))])
+            cut = not (np.all(np.isfinite(uv))
+                       and not on_border(uv, view[0].shape, cfg.part_border_px).any())
+        if cut or int((np.linalg.norm(pts - at, axis=1) <= radius).sum()) < least:
             guessed.append(param)
     if not guessed:
         return extra
@@ -839,4 +854,5 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         refused += [b.T_cam_obj, best.T_cam_obj]
     used = [name for name, u in zip(tpl.keypoint_names, valid_r, strict=True) if u]
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
-                     rays_used=int(only.sum()), **_unevidenced(tpl, best, pts, used, cfg, extra))
+                     rays_used=int(only.sum()),
+                     **_unevidenced(tpl, best, pts, used, cfg, extra, view))
