@@ -189,6 +189,13 @@ def fit_ellipse(pts: np.ndarray, cfg: RimConfig = RimConfig()):
     return best, ellipse_distance(best, pts) <= cfg.inlier_px
 
 
+def _frame(b: np.ndarray) -> np.ndarray:
+    """(3, 3) a right-handed frame whose third axis is the unit vector ``b``."""
+    x = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(b, x), b])
+
+
 def circle_poses(Q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """The circles whose image is the conic ``Q`` (3, 3) in normalised coordinates: two
     (unit normal towards the camera (3,), centre at radius 1 (3,)), or [] when Q is not
@@ -209,9 +216,7 @@ def circle_poses(Q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     for sign in (1.0, -1.0):
         n = V @ np.array([sign * a, 0.0, c])
         # the plane n.P = 1 cuts the cone in a circle: its centre and radius there
-        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        B = np.column_stack([e1, np.cross(n, e1), n])
+        B = _frame(n)  # two axes in the plane, then n
         M = B.T @ Qn @ B
         lam = 0.5 * (M[0, 0] + M[1, 1])
         p0 = -np.linalg.solve(M[:2, :2], M[:2, 2])
@@ -264,12 +269,6 @@ def measure_rim(mask: np.ndarray, points: np.ndarray, K: np.ndarray, dist: np.nd
     if not circles:
         return "the outline's ellipse is not the image of a circle"
     return Rim(circles, int(inl.sum()), coverage, ratio)
-
-
-def _frame(b: np.ndarray) -> np.ndarray:
-    x = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(b, x), b])
 
 
 def _ray_gap(rays: np.ndarray, X: np.ndarray) -> np.ndarray:
