@@ -186,3 +186,31 @@ def test_a_dish_whose_boom_runs_out_of_view_names_f_unmeasured():
     assert "F" in est.extra["unmeasured"], est.extra
     inside = fit_object(*args, FitConfig(part_border_px=-10**6), **view)
     assert "F" not in inside.extra.get("unmeasured", ())
+
+
+@pytest.mark.parametrize(("fitted_f", "feed_seen", "guessed"), [
+    (0.43, False, True),  # a boom fitted short: its own points about the fitted tip
+    (0.43, True, True),  # ... the feed seen, but where the fit does not put it
+    (0.55, True, False),  # the feed seen where the fit puts it
+])
+def test_points_on_the_boom_alone_are_no_sign_of_the_feed(fitted_f, feed_seen, guessed):
+    from types import SimpleNamespace
+
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.object import _unevidenced
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 2 * np.pi, 400)
+    boom = np.column_stack([0.015 * np.cos(a), 0.015 * np.sin(a), rng.uniform(0, 0.55, 400)])
+    feed = np.column_stack([0.04 * np.cos(a), 0.04 * np.sin(a), rng.uniform(0.55, 0.61, 400)])
+    pts_obj = np.vstack([boom, feed]) if feed_seen else boom
+    T = _pose(35.0)
+    pts = pts_obj @ T[:3, :3].T + T[:3, 3]
+    best = SimpleNamespace(T_cam_obj=T, params={"D": 0.6, "F": fitted_f})
+    tpl, cfg = get_template("antenna_dish"), FitConfig()
+    extra = _unevidenced(tpl, best, pts, [], cfg, {})
+    assert ("F" in extra.get("unmeasured", ())) == guessed, extra
+    # counting every point near the tip, as before the off-axis distance, the boom's own
+    # points pass for the feed
+    on_axis = replace(cfg, part_evidence=tuple(e[:5] + (0.0,) for e in cfg.part_evidence))
+    assert "F" not in _unevidenced(tpl, best, pts, [], on_axis, {}).get("unmeasured", ())

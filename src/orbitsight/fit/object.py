@@ -225,14 +225,19 @@ class FitConfig:
     """Classes placed from their rim's ellipse (``fit.rim``) when a cloud-only fit finds
     too little depth on them (``cloud_min_depth_share``) and the frame's depth and
     camera are given: the antenna dish, whose face stereo barely sees."""
-    part_evidence: tuple[tuple[str, str, str, float, int], ...] = (
-        ("antenna_dish", "F", "feed_tip", 0.06, 10),)
-    """(class, parameter, keypoint, radius m, fewest points): a keypoint or cloud fit
-    measures the parameter only where the keypoint was fitted or that many refined
-    points lie within the radius of where the fit puts it; else ``extra['unmeasured']``
-    names it (the map leaves it out where others measured it).  A dish seen from behind
-    hides its feed, and its F stays at the fit's start (f1194201d: 0.425 against 0.257
-    in all 35 frames, nineteenth session)."""
+    part_evidence: tuple[tuple[str, str, str, float, int, float], ...] = (
+        ("antenna_dish", "F", "feed_tip", 0.06, 10, 0.025),)
+    """(class, parameter, keypoint, radius m, fewest points, off-axis m): a keypoint or
+    cloud fit measures the parameter only where the keypoint was fitted or that many
+    refined points lie within the radius of where the fit puts it and farther than the
+    off-axis distance from the template's z axis; else ``extra['unmeasured']`` names it
+    (the map leaves it out where others measured it).  A dish seen from behind hides its
+    feed, and its F stays at the fit's start (f1194201d: 0.425 against 0.257 in all 35
+    frames, nineteenth session).  The off-axis distance lies between the boom's radius
+    (1.5 cm) and the feed's (4 cm): a boom fitted short has its own points about the
+    fitted tip, which are no sign of the feed (f1294302d frames 9 and 15: F 0.43 and
+    0.41 against 0.557, 31 and 40 points within 6 cm of the tip, none off the axis;
+    twentieth session, docs/fitting.md section 11)."""
     part_border_px: int = 10
     """... and a fit that puts the keypoint within this of the image border, or outside
     the image, measured only the part in view (over the 82 map runs, dish fits with F
@@ -544,22 +549,24 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
                  extra: dict, view=None) -> dict:
     """``extra`` with ``unmeasured`` naming the parameters of ``FitConfig.part_evidence``
     that nothing measured: their keypoint not among the ``used`` and too few of the
-    refined points ``pts`` near where the fit puts it, or (``view``: depth, K, dist) that
+    refined points ``pts`` near where the fit puts it and off the template's z axis, or
+    (``view``: depth, K, dist) that
     place within ``part_border_px`` of the image border or outside it."""
     names = list(tpl.keypoint_names)
     guessed = []
-    for cls, param, kp, radius, least in cfg.part_evidence:
+    for cls, param, kp, radius, least, off_axis in cfg.part_evidence:
         if cls != tpl.name or kp in used:
             continue
         T = best.T_cam_obj
         at = T[:3, :3] @ tpl.keypoints_at(best.params)[names.index(kp)] + T[:3, 3]
+        off = np.linalg.norm(((pts - T[:3, 3]) @ T[:3, :3])[:, :2], axis=1) > off_axis
         cut = False
         if view is not None:  # the part runs on out of view: what is seen is a lower bound
             # with and without the lens distortion, which folds points far outside back in
             uv = np.concatenate([project(view[1], d, at[None]) for d in (view[2], np.zeros(5))])
             cut = not (np.all(np.isfinite(uv))
                        and not on_border(uv, view[0].shape, cfg.part_border_px).any())
-        if cut or int((np.linalg.norm(pts - at, axis=1) <= radius).sum()) < least:
+        if cut or int(((np.linalg.norm(pts - at, axis=1) <= radius) & off).sum()) < least:
             guessed.append(param)
     if not guessed:
         return extra
