@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +82,10 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     """Run stages 1–4 on one frame of ``rec``."""
     timing = {"depth": 0.0, "network": 0.0, "refine": 0.0, "fit": 0.0}
     t0 = time.perf_counter()
-    depth = depth_for_frame(rec, frame, cfg.stereo)
+    stereo = cfg.stereo
+    if cfg.map is not None and cfg.map.find_obstacles and cfg.map.obstacles.loose_depth:
+        stereo = replace(stereo, obstacle_layer=True)  # the map's obstacle layer
+    depth = depth_for_frame(rec, frame, stereo)
     t1 = time.perf_counter()
     left = rec.left(frame)
     dets = detector(frame, left)

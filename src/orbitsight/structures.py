@@ -44,6 +44,10 @@ class DepthFrame:
     """(H, W, 3) float32 organised point cloud, left camera frame; NaN where invalid."""
     source: str = "stereo"
     """'stereo' (computed from the pair) or 'sensor' (the recording's depth/)."""
+    loose: DepthFrame | None = None
+    """Stereo only, when asked for (``StereoConfig.obstacle_layer``): the same pair's
+    depth with fewer checks (no edge band), denser and noisier, for the map's obstacle
+    layer; None otherwise."""
 
     @property
     def valid(self) -> np.ndarray:

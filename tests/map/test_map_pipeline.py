@@ -127,3 +127,30 @@ def test_a_malformed_scene_is_named(mapped, tmp_path):
     (bad / "scene.json").write_text("{not json")
     with pytest.raises(OrbitsightError, match="scene.json: not valid JSON"):
         evaluate_map(rec, bad)
+
+
+def test_map_evaluation_counts_map_obstacles_on_no_true_obstacle(mapped, tmp_path):
+    import shutil
+
+    rec, out = mapped
+    r = evaluate_map(rec, out)
+    assert r["map_obstacles_on_obstacle"] >= 1
+    assert r["map_obstacles_on_obstacle"] <= r["map_obstacles"]
+    # a phantom: a cluster of points 1 m from anything in the scene
+    fake = tmp_path / "fake"
+    shutil.copytree(out, fake)
+    scene = json.loads((fake / "scene.json").read_text())
+    far = np.asarray(scene["obstacles"][0]["points"]).mean(axis=0) + [0.0, 0.0, 1.0]
+    pts = far + np.random.default_rng(0).normal(0, 0.01, (50, 3))
+    ghost = dict(scene["obstacles"][0], id=9999, points=pts.tolist())
+    scene["obstacles"].append(ghost)
+    (fake / "scene.json").write_text(json.dumps(scene))
+    g = evaluate_map(rec, fake)
+    assert g["map_obstacles"] == r["map_obstacles"] + 1
+    assert g["map_obstacles_on_obstacle"] == r["map_obstacles_on_obstacle"]
+    n = sum(len(o["points"]) for o in scene["obstacles"])
+    assert g["map_obstacle_points_on_obstacle"] == pytest.approx(
+        (r["map_obstacle_points_on_obstacle"] * (n - 50)) / n)
+    line = (f"on a true obstacle (half their points within 2 cm) | "
+            f"{r['map_obstacles_on_obstacle']}/{r['map_obstacles'] + 1}")
+    assert line in format_map_report(g)

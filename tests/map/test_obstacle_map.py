@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import synthetic as S
@@ -16,6 +18,9 @@ from orbitsight.map.obstacle_map import (
 )
 from orbitsight.map.obstacles import ObstacleObservation
 from orbitsight.map.types import MapObject
+
+ONE = ObstacleMapConfig(min_support=1)
+"""The merging, carving and output rules alone: every kept voxel is output."""
 
 
 def _box_points(size, T, n=3000, seed=0):
@@ -59,7 +64,7 @@ def test_overlapping_observations_merge_and_distinct_ones_do_not():
     a = _box_points((0.2, 0.2, 0.2), S.pose([0, 0, 1.5]))
     b = _box_points((0.2, 0.2, 0.2), S.pose([0.05, 0, 1.5]), seed=1)  # overlaps a
     c = _box_points((0.1, 0.1, 0.1), S.pose([1.0, 0, 1.5]))
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     ida = om.update(0, [_obs(a), _obs(c)])
     idb = om.update(1, [_obs(b)])
     assert idb[0] == ida[0] and len(om.entries) == 2
@@ -76,7 +81,7 @@ def test_a_bridging_observation_merges_two_obstacles():
     a = _box_points((0.1, 0.1, 0.1), S.pose([0, 0, 1.5]))
     b = _box_points((0.1, 0.1, 0.1), S.pose([0.3, 0, 1.5]))
     bridge = _box_points((0.4, 0.1, 0.1), S.pose([0.15, 0, 1.5]))
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     om.update(0, [_obs(a), _obs(b)])
     om.update(1, [_obs(bridge)])
     assert len(om.entries) == 1
@@ -86,7 +91,7 @@ def test_points_on_a_map_target_are_not_an_obstacle():
     T = S.pose([0, 0, 2.0])
     target = MapObject(1, "oru_box", 1, 1.0, 2, {"L": 0.45, "W": 0.325, "H": 0.25}, T)
     on_target = _box_points((0.45, 0.325, 0.25), T)
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     for f in range(2):
         om.update(f, [_obs(on_target)])
     assert len(om.obstacles()) == 1
@@ -103,7 +108,7 @@ def test_a_moved_obstacle_leaves_no_trail_and_an_unseen_one_stays():
     wall = S.plane_hits(r, [0, 0, -1], [0, 0, 3.0])
     at_a = S.sphere_hits(r, [-0.3, 0, 1.5], 0.1)
     at_b = S.sphere_hits(r, [0.3, 0, 1.5], 0.1)
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     d0, i0 = S.depth_frame(wall, at_a)
     for f in range(2):
         om.carve(np.eye(4), S.K, S.DIST, d0.depth)
@@ -119,10 +124,10 @@ def test_a_moved_obstacle_leaves_no_trail_and_an_unseen_one_stays():
     # something nearer in front of A, or A outside the image
     for depth in (np.where(i2 == -1, np.nan, d2.depth) * np.where(at_a < np.inf, np.nan, 1.0),
                   S.depth_frame(wall, S.sphere_hits(r, [-0.3, 0, 1.0], 0.2))[0].depth):
-        om = ObstacleMap()
+        om = ObstacleMap(ONE)
         om.update(0, [_obs(_sphere_points(d0, i0, 1))])
         assert om.carve(np.eye(4), S.K, S.DIST, depth) == 0
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     om.update(0, [_obs(_sphere_points(d0, i0, 1))])
     turned = S.pose([0, 0, 0], [0, np.pi / 2, 0])  # looking along +x, A is behind the camera's view
     assert om.carve(turned, S.K, S.DIST, S.depth_frame(wall)[0].depth) == 0
@@ -133,7 +138,7 @@ def test_a_static_obstacle_keeps_its_points_when_seen_again():
     wall = S.plane_hits(r, [0, 0, -1], [0, 0, 3.0])
     ball = S.sphere_hits(r, [0.1, 0.05, 1.5], 0.1)
     d, i = S.depth_frame(wall, ball)
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     om.update(0, [_obs(_sphere_points(d, i, 1))])
     n = len(om.entries[0].points)
     # the same view, and the view from a camera moved sideways by 5 cm
@@ -152,7 +157,7 @@ def test_touching_obstacles_are_reported_as_one_and_apart_ones_are_not():
     T = S.pose([0, 0, 1.5])
     plate = _box_points((0.6, 0.4, 0.02), T, n=6000)
     left, right = plate[plate[:, 0] < 0], plate[plate[:, 0] >= 0.01]
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     for f, part in enumerate((left, left, right, right)):
         om.update(f, [_obs(part)])
     assert len(om.entries) == 2
@@ -160,12 +165,43 @@ def test_touching_obstacles_are_reported_as_one_and_apart_ones_are_not():
     assert np.allclose(np.sort(ob.size), [0.02, 0.4, 0.6], atol=0.02)
     assert ob.observations == 4 and ob.id == min(e.id for e in om.entries)
     # 10 cm apart: two obstacles
-    om = ObstacleMap()
+    om = ObstacleMap(ONE)
     for f, part in enumerate((left, left, right + [0.1, 0, 0], right + [0.1, 0, 0])):
         om.update(f, [_obs(part)])
     assert len(om.obstacles()) == 2
     # touching, but with too few points in contact for touch_points
-    om = ObstacleMap(ObstacleMapConfig(touch_points=10**6))
+    om = ObstacleMap(replace(ONE, touch_points=10**6))
     for f, part in enumerate((left, left, right, right)):
         om.update(f, [_obs(part)])
     assert len(om.obstacles()) == 2
+
+
+def test_voxels_fewer_frames_saw_than_min_support_are_not_output():
+    T = S.pose([0, 0, 1.5])
+    blip = _box_points((0.04, 0.04, 0.04), S.pose([0.14, 0, 1.5]), n=300)  # on a's side
+    for cfg, kept in ((ObstacleMapConfig(), False), (ONE, True)):
+        om = ObstacleMap(cfg)
+        n = ObstacleMapConfig().min_support
+        for f in range(n):  # the box in as many frames as it takes, the blip beside it in one
+            pts = _box_points((0.2, 0.2, 0.2), T, seed=f)
+            om.update(f, [_obs(np.vstack([pts, blip]) if f == 1 else pts)])
+        (o,) = om.obstacles()
+        assert o.observations == n
+        beyond = ((o.points - T[:3, 3]) @ T[:3, :3])[:, 0] > 0.115  # past the box's +x face
+        assert beyond.any() == kept
+        # the box's own faces stay: every face of it holds output points
+        q = (o.points - T[:3, 3]) @ T[:3, :3]
+        assert all((np.abs(q[:, k] - s * 0.1) < 0.01).sum() > 50 for k in range(3) for s in (-1, 1))
+
+
+def test_a_sensor_frame_confirms_its_voxels_at_once():
+    om = ObstacleMap()
+    pts = _box_points((0.2, 0.2, 0.2), S.pose([0, 0, 1.5]))
+    for f in range(2):  # seen twice, as stereo: not yet confirmed
+        om.update(f, [_obs(pts)])
+    assert om.obstacles() == []
+    om = ObstacleMap()
+    for f in range(2):  # the same by a depth sensor
+        om.update(f, [_obs(pts)], support=om.cfg.min_support)
+    (o,) = om.obstacles()
+    assert len(o.points) > 100

@@ -79,6 +79,32 @@ def test_black_sky_is_invalid(sky_recording, preset):
     assert np.isfinite(bare.depth[sky]).mean() > 0.05
 
 
+@pytest.mark.parametrize("downscale", [1, 2])
+def test_obstacle_layer_adds_the_depth_without_the_edge_band(sky_recording, downscale):
+    from dataclasses import replace
+
+    from orbitsight.stereo.evaluate import GT_DEPTH_SCALE
+
+    rec = Recording(sky_recording)
+    cfg = StereoConfig(downscale=downscale)
+    plain = compute_depth(rec.left(0), rec.right(0), rec.rig, cfg)
+    both = compute_depth(rec.left(0), rec.right(0), rec.rig, replace(cfg, obstacle_layer=True))
+    assert plain.loose is None and both.loose is not None
+    np.testing.assert_array_equal(both.depth, plain.depth)  # the default depth is untouched
+    assert both.loose.valid.sum() > plain.valid.sum()
+    # nothing from the range's far end, where a surface beyond it is matched
+    f, b = rec.rig.K_left[0, 0], rec.rig.baseline
+    lo, _ = cfg.disparity_range(f, b)
+    assert np.nanmax(both.loose.depth) < f * b / (lo + cfg.obstacle_far_px - 0.5)
+    if downscale == 1:  # still no sky (half resolution is not sky-safe, docs/stereo.md)
+        assert np.isnan(both.loose.depth[_deep_sky(sky_recording)]).all()
+    # denser, and still mostly right where the band had taken the depth away
+    z_gt = cv2.imread(str(sky_recording / "gt" / "depth" / "000000.png"),
+                      cv2.IMREAD_UNCHANGED) * GT_DEPTH_SCALE
+    band = both.loose.valid & ~plain.valid & (z_gt > 0)
+    assert np.median(np.abs(both.loose.depth[band] - z_gt[band])) < 0.02
+
+
 def test_distorted_rig_depth_in_original_grid(distorted_recording):
     rec = Recording(distorted_recording)
     assert rec.rig.is_distorted

@@ -84,15 +84,19 @@ class MapBuilder:
                 fitted = {e.detection for e in estimates}
                 detector_masks = [m if i in fitted else dm for i, (m, dm) in
                                   enumerate(zip(target_masks, detector_masks, strict=True))]
+            layer = depth
+            if self.cfg.obstacles.loose_depth and depth.loose is not None:
+                layer = depth.loose
             res = residual_obstacles(
-                depth, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
+                layer, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and
                  m.observations >= self.cfg.fusion.min_observations],
                 self.planes, self.cfg.obstacles, detector_masks)
             self.planes = res.planes
             if self.cfg.obstacle_map.carve:
                 self.obstacle_map.carve(T_world_cam, self.K, self.dist, depth.depth)
-            self.obstacle_map.update(frame, res.obstacles)
+            confirmed = self.cfg.obstacle_map.min_support if depth.source == "sensor" else 1
+            self.obstacle_map.update(frame, res.obstacles, confirmed)
             self.last = res
         t2 = time.perf_counter()
         timing["obstacles"] = (t2 - t1) * 1e3

@@ -18,7 +18,10 @@ and the run's ``scene.json``, ``frames.jsonl`` and ``detections.json``.
   distance within the workspace range; it is found when a map obstacle's oriented
   box has IoU >= 0.3 with its box, or >= 70 % of its surface is within 2 cm of
   obstacle points.  A map obstacle whose points mostly lie within 2 cm of a true
-  target's surface is a target reported as an obstacle.
+  target's surface is a target reported as an obstacle; one whose points mostly lie
+  within 2 cm of a true obstacle's surface is on an obstacle (the rest, and the share of
+  all map obstacle points near none, are the obstacle layer's false alarms: hull,
+  targets' fringes, stereo's phantoms).
 """
 
 from __future__ import annotations
@@ -62,6 +65,9 @@ class MapEvalConfig:
     """... within this distance of map obstacle points."""
     target_fraction: float = 0.5
     """A map obstacle with this share of points near a true target is that target."""
+    obstacle_fraction: float = 0.5
+    """A map obstacle with this share of points near a true obstacle's surface is on one
+    (the precision of the obstacle layer: the rest are hull, targets or phantoms)."""
     samples: int = 2000
     """Surface samples per true model."""
 
@@ -183,14 +189,15 @@ def _obstacle_scores(scene: dict, rec: Path, gt_frames: dict[int, dict], gt_scen
     obs = scene["obstacles"]
     all_pts = np.vstack([np.asarray(o["points"]) for o in obs]) if obs else np.zeros((0, 3))
     tree = cKDTree(all_pts) if len(all_pts) else None
-    rows = []
+    rows, true_surfaces = [], []
     for o in gt_scene.get("obstacles", []):
-        seen = _frames_seen(gt_frames, "obstacles", o["id"], cfg)
-        if seen < cfg.min_observations:
-            continue
         mesh = trimesh.load(rec / "gt" / o["mesh"], force="mesh", process=False)
         T = np.asarray(_truth_at(gt_frames, last, "obstacles", o["id"])["T_world_obj"])
         surf = sample_surface(mesh, cfg.samples, 0) @ T[:3, :3].T + T[:3, 3]
+        true_surfaces.append(surf)
+        seen = _frames_seen(gt_frames, "obstacles", o["id"], cfg)
+        if seen < cfg.min_observations:
+            continue
         Tb, sb = oriented_box(np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3])
         ious = [box_iou(Tb, sb, np.asarray(m["obb"]["T_world_box"]), np.asarray(m["obb"]["size"]))
                 for m in obs]
@@ -216,7 +223,17 @@ def _obstacle_scores(scene: dict, rec: Path, gt_frames: dict[int, dict], gt_scen
             d, _ = ttree.query(np.asarray(m["points"]), k=1)
             if (d <= cfg.surface_m).mean() >= cfg.target_fraction:
                 as_target.append(int(m["id"]))
-    return {"rows": rows, "targets_as_obstacles": as_target, "n_map": len(obs)}
+    # precision: map obstacles (and their points) on a true obstacle, at its last pose
+    on_share = np.zeros(len(obs))
+    n_on_points = 0
+    if true_surfaces and obs:
+        otree = cKDTree(np.vstack(true_surfaces))
+        for k, m in enumerate(obs):
+            near = otree.query(np.asarray(m["points"]), k=1)[0] <= cfg.surface_m
+            on_share[k], n_on_points = near.mean(), n_on_points + int(near.sum())
+    return {"rows": rows, "targets_as_obstacles": as_target, "n_map": len(obs),
+            "on_obstacle": int((on_share >= cfg.obstacle_fraction).sum()),
+            "points_on_obstacle": n_on_points / len(all_pts) if len(all_pts) else float("nan")}
 
 
 def _median(rows: list[dict], key: str) -> float:
@@ -290,6 +307,8 @@ def evaluate_map(recording: str | Path, results: str | Path,
                                      if obst["rows"] else float("nan")),
         "map_obstacles": obst["n_map"],
         "targets_as_obstacles": obst["targets_as_obstacles"],
+        "map_obstacles_on_obstacle": obst["on_obstacle"],
+        "map_obstacle_points_on_obstacle": obst["points_on_obstacle"],
     }
 
 
@@ -343,7 +362,11 @@ def format_map_report(r: dict) -> str:
               f"{r['duplicates']} / {r['missed_targets']} / {r['false_objects']} | |",
               f"| workspace obstacles found | {sum(o['found'] for o in r['obstacles'])}/"
               f"{len(r['obstacles'])} ({_f(ofrac, 0, 100)} %) | ≥ 90 % |",
-              f"| targets reported as obstacles | {len(r['targets_as_obstacles'])} | 0 |"]
+              f"| targets reported as obstacles | {len(r['targets_as_obstacles'])} | 0 |",
+              f"| map obstacles on a true obstacle (half their points within 2 cm) | "
+              f"{r['map_obstacles_on_obstacle']}/{r['map_obstacles']} | |",
+              f"| map obstacle points within 2 cm of a true obstacle | "
+              f"{_f(r['map_obstacle_points_on_obstacle'], 0, 100)} % | |"]
     if r["obstacles"]:
         lines += ["", "| obstacle | kind | frames seen | best box IoU | surface within 2 cm | "
                   "found |", "| --- | --- | ---: | ---: | ---: | --- |"]

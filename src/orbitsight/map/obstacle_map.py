@@ -2,14 +2,16 @@
 
 An observation joins every map obstacle it overlaps (a share of its points within
 ``merge_m`` of the obstacle's points); joined obstacles merge.  Points are
-voxel-downsampled after each merge.  Before a frame's observations join, the
-frame's depth carves the map: a kept point that the camera now sees through
-(depth well beyond it all around its pixel) is gone, so an obstacle that moves
-leaves no trail, while one out of view or hidden keeps its points.  At output,
-points within a margin of a map target's surface are dropped (a target is never
-reported as an obstacle), obstacles that touch (points within ``merge_m``) are
-reported as one, then each obstacle gets its oriented box (PCA) and convex hull
-(Qhull), world frame.
+voxel-downsampled after each merge, each voxel counting the frames whose points fell
+in it (a depth sensor's frame counts as confirmation at once).  Before a frame's
+observations join, the frame's depth carves the map: a kept point that the camera now
+sees through (depth well beyond it all around its pixel) is gone, so an obstacle that
+moves leaves no trail, while one out of view or hidden keeps its points.  At output,
+voxels fewer than ``min_support`` stereo frames saw are dropped (stereo's errors move
+with the viewpoint), points within a margin of a map target's surface are dropped (a
+target is never reported as an obstacle), obstacles that touch (points within
+``merge_m``) are reported as one, then each obstacle gets its oriented box (PCA) and
+convex hull (Qhull), world frame.
 """
 
 from __future__ import annotations
@@ -42,6 +44,15 @@ class ObstacleMapConfig:
     """The voxel grows until an obstacle keeps at most this many points."""
     min_observations: int = 2
     """Obstacles seen in fewer frames do not enter the output map."""
+    min_support: int = 5
+    """At output, an obstacle keeps only the voxels that points of at least this many
+    stereo frames fell in (each frame counts once per voxel as it joins; voxels merged
+    when obstacles merge or the voxel grows add their counts).  Stereo's errors move
+    with the viewpoint and true surfaces do not (docs/map.md, *The obstacle layer*:
+    on the five dev stereo runs 3 found 7 of their 10 obstacles, 5 found 8, 8 found 7).
+    A sensor frame counts this much at once: its depth needs no confirmation, and a
+    moving obstacle's newest points, which no earlier frame saw there, stay (map92003d's
+    rotating tool went from 89 to 58 % of its surface covered when they had to wait)."""
     min_points: int = 20
     """Obstacles with fewer points (after removing target surfaces) are dropped."""
     touch_points: int = 3
@@ -64,7 +75,15 @@ class ObstacleMapConfig:
 def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.ndarray:
     """(M, 3) centroids of the occupied voxels of (N, 3) points; the voxel doubles until
     at most ``max_points`` remain."""
+    return voxel_support(points, np.ones(len(points)), voxel_m, max_points)[0]
+
+
+def voxel_support(points: np.ndarray, support: np.ndarray, voxel_m: float,
+                  max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """``voxel_downsample`` that also sums a per-point ``support`` (N,) over each voxel:
+    ((M, 3) centroids, (M,) sums)."""
     p = np.asarray(points, np.float64)
+    w = np.asarray(support, np.float64)
     while True:
         keys = np.floor(p / voxel_m).astype(np.int64)
         _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
@@ -73,7 +92,7 @@ def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.
         np.add.at(sums, inv, p)
         out = sums / counts[:, None]
         if len(out) <= max_points:
-            return out
+            return out, np.bincount(inv, weights=w, minlength=len(counts))
         voxel_m *= 2
 
 
@@ -141,6 +160,8 @@ def convex_hull(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class _Entry:
     id: int
     points: np.ndarray
+    support: np.ndarray
+    """(M,) frames whose points fell in each kept voxel (``min_support``)."""
     frames: set[int] = field(default_factory=set)
     signs: set[str] = field(default_factory=set)
 
@@ -184,13 +205,17 @@ class ObstacleMap:
             gone[ok] = zmin[v, u] > pc[ok, 2] + margin
             if gone.any():
                 removed += int(gone.sum())
-                e.points = e.points[~gone]
+                e.points, e.support = e.points[~gone], e.support[~gone]
                 if len(e.points) == 0:
                     self.entries.remove(e)
         return removed
 
-    def update(self, frame: int, observations: list[ObstacleObservation]) -> list[int]:
-        """Fuse one frame's obstacle observations; returns the map id each went to."""
+    def update(self, frame: int, observations: list[ObstacleObservation],
+               support: float = 1.0) -> list[int]:
+        """Fuse one frame's obstacle observations; returns the map id each went to.
+
+        support: what this frame adds to each voxel its points fall in (``min_support``
+        at output); ``MapBuilder`` gives sensor depth ``min_support`` at once."""
         out = []
         for ob in observations:
             if len(ob.points_world) == 0:
@@ -206,14 +231,18 @@ class ObstacleMap:
                 keep = hits[0]
                 for e in hits[1:]:
                     keep.points = np.vstack([keep.points, e.points])
+                    keep.support = np.concatenate([keep.support, e.support])
                     keep.frames |= e.frames
                     keep.signs |= e.signs
                     self.entries.remove(e)
             else:
-                keep = _Entry(next(self._ids), np.zeros((0, 3)))
+                keep = _Entry(next(self._ids), np.zeros((0, 3)), np.zeros(0))
                 self.entries.append(keep)
-            keep.points = voxel_downsample(np.vstack([keep.points, ob.points_world]),
-                                           self.cfg.voxel_m, self.cfg.max_points)
+            # this frame counts once in each voxel its points fall in
+            new = voxel_downsample(ob.points_world, self.cfg.voxel_m, np.inf)
+            weights = np.concatenate([keep.support, np.full(len(new), float(support))])
+            keep.points, keep.support = voxel_support(np.vstack([keep.points, new]), weights,
+                                                      self.cfg.voxel_m, self.cfg.max_points)
             keep.frames.add(frame)
             keep.signs.add(ob.sign)
             out.append(keep.id)
@@ -226,7 +255,7 @@ class ObstacleMap:
         for e in self.entries:
             if len(e.frames) < self.cfg.min_observations:
                 continue
-            pts = e.points
+            pts = e.points[e.support >= self.cfg.min_support]
             if targets:
                 pts = pts[~explained_by_models(pts, list(targets), self.cfg.target_margin_m)]
             if len(pts):

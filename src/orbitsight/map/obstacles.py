@@ -43,6 +43,11 @@ class ObstacleConfig:
 
     z_range_m: tuple[float, float] = (0.3, 3.5)
     """Workspace: depth range (left camera z, metres) in which obstacles are sought."""
+    loose_depth: bool = True
+    """With stereo, the residual layer is taken from the depth without the edge band
+    (``DepthFrame.loose``, ``StereoConfig.obstacle_layer``): denser on small plates, and
+    noisier, so the obstacle map keeps only what several frames saw
+    (``ObstacleMapConfig.min_support``)."""
     stride_px: int = 2
     """Pixel stride at which the residual layer is sampled."""
     target_dilate_px: int = 4

@@ -46,6 +46,8 @@ def bench_depth(frames: int = 5, configs: dict[str, StereoConfig] | None = None)
 
     configs = configs or {
         "default (flip LR)": PRESETS["default"],
+        "default + the map's obstacle layer (`orbitsight run`)":
+            PRESETS["default"].replace(obstacle_layer=True),
         "fast (internal LR)": PRESETS["fast"],
         "half resolution (downscale 2)": PRESETS["default"].replace(downscale=2),
     }

@@ -79,6 +79,16 @@ class StereoConfig:
     full-resolution pixels. 2 is ~4x faster and coarser."""
     threads: int | None = None
     """cv2.setNumThreads during matching; None leaves OpenCV's setting."""
+    obstacle_layer: bool = False
+    """Also give the depth without the edge band (``DepthFrame.loose``), every other
+    check kept, for the map's obstacle layer: the band takes most of a small plate's
+    depth (docs/stereo.md, *The obstacle layer*).  The pipeline turns it on when its
+    map looks for obstacles (``ObstacleConfig.loose_depth``)."""
+    obstacle_far_px: float = 3.0
+    """The obstacle layer also drops disparities within this (px) of the search range's
+    far end: a surface beyond ``z_max_m`` is matched there, a few pixels off (map92003's
+    hull at 3.5 m came out at 2.87-2.94 m, 1.6-2.2 px above the range's start, and
+    became two map obstacles of 2 600-3 300 points)."""
 
     def __post_init__(self):
         def bad(msg: str):

@@ -90,10 +90,13 @@ def compute_depth(
     res = match(lr, rr, cfg, cfg.disparity_range(rect.f_px, rect.baseline_m))
     t2 = time.perf_counter()
     depth, points = disparity_to_points(res.disparity, rect)
+    loose = None
+    if res.loose is not None:
+        loose = DepthFrame(*disparity_to_points(res.loose, rect), "stereo")
     t3 = time.perf_counter()
     if timings is not None:
         timings.update(rectify=(t1 - t0) * 1e3, backmap=(t3 - t2) * 1e3, **res.timings_ms)
-    return DepthFrame(depth, points, "stereo")
+    return DepthFrame(depth, points, "stereo", loose)
 
 
 @lru_cache(maxsize=4)

@@ -39,6 +39,9 @@ class DisparityResult:
     """(H, W) bool: the disparity passed every check."""
     timings_ms: dict = field(default_factory=dict, compare=False)
     """Milliseconds per step: 'match_left', 'match_right', 'checks'."""
+    loose: np.ndarray | None = None
+    """(H, W) float32 like ``disparity`` but without the edge band
+    (``StereoConfig.obstacle_layer``); None when not asked for."""
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -197,12 +200,14 @@ def match(
     mx = np.broadcast_to((np.arange(w, dtype=np.float32) + 0.5) * small[0] / w - 0.5, (h, w))
     my = np.broadcast_to(((np.arange(h, dtype=np.float32) + 0.5) * small[1] / h - 0.5)[:, None],
                          (h, w))
-    disp = sample_disparity(res.disparity, np.ascontiguousarray(mx), np.ascontiguousarray(my))
-    disp *= np.float32(w / small[0])
+    mx, my = np.ascontiguousarray(mx), np.ascontiguousarray(my)
+    disp = sample_disparity(res.disparity, mx, my) * np.float32(w / small[0])
+    loose = (None if res.loose is None
+             else sample_disparity(res.loose, mx, my) * np.float32(w / small[0]))
     timings = dict(res.timings_ms)
     # Resizing both views and upsampling the result count as "checks".
     timings["checks"] += (time.perf_counter() - t1) * 1e3 + res_t
-    return DisparityResult(disp, np.isfinite(disp), timings)
+    return DisparityResult(disp, np.isfinite(disp), timings, loose)
 
 
 def _match_grey(
@@ -255,13 +260,25 @@ def _match_grey(
                 k = 2 * cfg.texture_erode_px + 1
                 textured = cv2.erode(textured.view(np.uint8), np.ones((k, k), np.uint8)) > 0
             valid &= textured
+        loose = None
+        if cfg.obstacle_layer:  # every check but the edge band; not the range's far end
+            far = raw >= int(round((lo + cfg.obstacle_far_px / scale) * DISP_SCALE))
+            loose = _speckled(raw, valid & far, invalid_raw, cfg, scale)[0]
         if cfg.edge_margin_px > 0:
             valid &= ~jump
-        raw = np.ascontiguousarray(np.where(valid, raw, np.int16(invalid_raw)).astype(np.int16))
-        if cfg.speckle_window > 0:
-            max_diff = int(round(cfg.speckle_range_px / scale * DISP_SCALE))
-            cv2.filterSpeckles(raw, invalid_raw, cfg.speckle_window, max_diff)
-            valid = raw > invalid_raw
-        disp = np.where(valid, raw.astype(np.float32) / DISP_SCALE, np.float32(np.nan))
+        disp, valid = _speckled(raw, valid, invalid_raw, cfg, scale)
         timings["checks"] = (time.perf_counter() - t1) * 1e3
-    return DisparityResult(disp.astype(np.float32), valid, timings)
+    return DisparityResult(disp, valid, timings, loose)
+
+
+def _speckled(raw: np.ndarray, valid: np.ndarray, invalid_raw: int, cfg: StereoConfig,
+              scale: int) -> tuple[np.ndarray, np.ndarray]:
+    """(disparity float32 px with NaN, valid) of SGBM's fixed-point ``raw`` where
+    ``valid``, after the speckle filter."""
+    raw = np.ascontiguousarray(np.where(valid, raw, np.int16(invalid_raw)).astype(np.int16))
+    if cfg.speckle_window > 0:
+        max_diff = int(round(cfg.speckle_range_px / scale * DISP_SCALE))
+        cv2.filterSpeckles(raw, invalid_raw, cfg.speckle_window, max_diff)
+        valid = raw > invalid_raw
+    disp = np.where(valid, raw.astype(np.float32) / DISP_SCALE, np.float32(np.nan))
+    return disp.astype(np.float32), valid
