@@ -286,8 +286,19 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
     if r <= 0:
         return mask
     if r > 3:  # a distance transform costs the same for any radius; dilate does not
-        far = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
-        return far <= r
+        # only on the mask's box grown by r: no pixel farther is within r, and the
+        # chamfer distance of a pixel in the box to the mask stays inside the box
+        bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+        out = np.zeros(mask.shape, bool)
+        if bw == 0:
+            return out
+        h, w = mask.shape
+        y0, y1 = max(0, by - r - 1), min(h, by + bh + r + 1)
+        x0, x1 = max(0, bx - r - 1), min(w, bx + bw + r + 1)
+        far = cv2.distanceTransform((~mask[y0:y1, x0:x1]).astype(np.uint8), cv2.DIST_L2,
+                                    cv2.DIST_MASK_5)
+        out[y0:y1, x0:x1] = far <= r
+        return out
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
 
