@@ -85,11 +85,17 @@
 #   f1194202  seed 94202, 60 frames
 #   f1194203  seed 94203, 60 frames, one moving object
 # SET=fresh12: three more, fixed at the nineteenth session's end before any was
-# generated, to be run once on a later session's final code (blocks map-f1294NNN);
-# develop nothing on them:
+# generated, and run once first thing in the twentieth session on the nineteenth's
+# final code (blocks map-f1294NNN); from then on they are no longer held out:
 #   f1294301  seed 94301, 60 frames, one moving object
 #   f1294302  seed 94302, 60 frames
 #   f1294303  seed 94303, 60 frames, one moving object
+# SET=fresh13: three more, fixed at the twentieth session's end before any was
+# generated, to be run once on a later session's final code (blocks map-f1394NNN);
+# develop nothing on them:
+#   f1394401  seed 94401, 60 frames, one moving object
+#   f1394402  seed 94402, 60 frames
+#   f1394403  seed 94403, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -123,10 +129,12 @@ elif [ "$SET" = fresh11 ]; then
   RUNS=$'f1194201 94201 60 1\nf1194202 94202 60 0\nf1194203 94203 60 1'
 elif [ "$SET" = fresh12 ]; then
   RUNS=$'f1294301 94301 60 1\nf1294302 94302 60 0\nf1294303 94303 60 1'
+elif [ "$SET" = fresh13 ]; then
+  RUNS=$'f1394401 94401 60 1\nf1394402 94402 60 0\nf1394403 94403 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11 or fresh12, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12 or fresh13, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
