@@ -33,19 +33,11 @@ from orbitsight.camera import transform_points
 from orbitsight.eval.shape import sample_surface
 from orbitsight.io.recording import Recording
 from orbitsight.stereo.config import StereoConfig
-from orbitsight.stereo.depth import compute_depth
+from orbitsight.stereo.depth import compute_depth, depth_to_points
 from orbitsight.stereo.evaluate import GT_DEPTH_SCALE
 
 CONFIGS = {"default": StereoConfig(), "no edge band": StereoConfig(edge_margin_px=0)}
 SUPPORTS = (1, 2, 3, 5, 8)
-
-
-def _gt_cloud(z_gt: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
-    v, u = np.nonzero(z_gt[::3, ::3] > 0)
-    v, u = v * 3, u * 3
-    z = z_gt[v, u]
-    pts = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
-    return transform_points(T_world_cam, pts)
 
 
 def main() -> None:
@@ -69,7 +61,9 @@ def main() -> None:
         T_wc = rec.T_world_cam(f)
         z_gt = cv2.imread(str(root / "gt" / "depth" / f"{f:06d}.png"),
                           cv2.IMREAD_UNCHANGED) * GT_DEPTH_SCALE
-        gt_clouds.append(_gt_cloud(z_gt, rec.rig.K_left, T_wc))
+        gt_pts = depth_to_points(np.where(z_gt > 0, z_gt, np.nan).astype(np.float32), rec.rig)
+        gt_pts = gt_pts[::3, ::3].reshape(-1, 3)
+        gt_clouds.append(transform_points(T_wc, gt_pts[np.isfinite(gt_pts).all(axis=1)]))
         inst = cv2.imread(str(root / "gt" / "instances" / f"{f:06d}.png"), cv2.IMREAD_UNCHANGED)
         targets = cv2.dilate(((inst >= 1) & (inst <= 99)).astype(np.uint8),
                              np.ones((13, 13), np.uint8)) > 0
