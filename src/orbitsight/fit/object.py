@@ -550,8 +550,8 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
     """``extra`` with ``unmeasured`` naming the parameters of ``FitConfig.part_evidence``
     that nothing measured: their keypoint not among the ``used`` and too few of the
     refined points ``pts`` near where the fit puts it and off the template's z axis, or
-    (``view``: depth, K, dist) that
-    place within ``part_border_px`` of the image border or outside it."""
+    (``view``: depth, K, dist) that place within ``part_border_px`` of the image border
+    or outside it."""
     names = list(tpl.keypoint_names)
     guessed = []
     for cls, param, kp, radius, least, off_axis in cfg.part_evidence:
