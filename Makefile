@@ -76,6 +76,7 @@ eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=fresh10 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh11 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh12 bash scripts/eval_map.sh
+	PY=$(PY) OUT=$(OUT) SET=fresh13 bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export
