@@ -205,3 +205,72 @@ def test_a_sensor_frame_confirms_its_voxels_at_once():
         om.update(f, [_obs(pts)], support=om.cfg.min_support)
     (o,) = om.obstacles()
     assert len(o.points) > 100
+
+
+def _moving_box_views(n_frames, step_m, spin_rad, noise_m, seed=0):
+    """One face-and-a-half of a 30 x 20 x 10 cm box per frame, moving ``step_m`` and
+    turning ``spin_rad`` per frame, with Gaussian noise: (its poses, its views)."""
+    rng = np.random.default_rng(seed)
+    poses, views = [], []
+    for f in range(n_frames):
+        T = S.pose(np.array([0.0, 0.0, 1.5]) + [step_m * f, 0.3 * step_m * f, 0],
+                   [0, 0, spin_rad * f])
+        local = trimesh.creation.box(extents=(0.3, 0.2, 0.1)).sample(3000, seed=seed + f)
+        local = local[local[:, 0] < 0.05]  # the part a camera sees this frame
+        pts = local @ T[:3, :3].T + T[:3, 3] + rng.normal(0, noise_m, local.shape)
+        poses.append(T)
+        views.append(pts)
+    return poses, views
+
+
+def _box_distance(size, q):
+    """Unsigned distance of box-frame points (N, 3) to the surface of a box of ``size``."""
+    e = np.abs(q) - np.asarray(size) / 2
+    outside = np.linalg.norm(np.maximum(e, 0), axis=1)
+    return np.where(outside > 0, outside, -e.max(axis=1))
+
+
+def test_a_moving_obstacle_is_followed_so_its_frames_confirm_it_where_it_is():
+    n = ObstacleMapConfig().min_support + 3
+    poses, views = _moving_box_views(n, 0.01, 0.03, 0.005)
+    on = {}
+    for follow in (True, False):
+        om = ObstacleMap(ObstacleMapConfig(follow=follow))
+        moved = 0
+        for f, pts in enumerate(views):
+            moved += om.follow(f, [_obs(pts)])
+            om.update(f, [_obs(pts)])
+        (o,) = om.obstacles() or [None]
+        if o is None:
+            on[follow] = 0.0
+            continue
+        # output points on the box at its last pose (within 1.5 cm of its surface)
+        q = (o.points - poses[-1][:3, 3]) @ poses[-1][:3, :3]
+        on[follow] = float((_box_distance((0.3, 0.2, 0.1), q) < 0.015).mean())
+        if follow:
+            assert moved >= 2
+    assert on[True] > 0.95
+    assert on[False] < 0.75, "without following, a third of its confirmed voxels are where it was"
+
+
+def test_a_static_obstacle_is_not_moved_by_its_noise():
+    poses, views = _moving_box_views(8, 0.0, 0.0, 0.005)
+    om = ObstacleMap()
+    for f, pts in enumerate(views):
+        assert om.follow(f, [_obs(pts)]) == 0
+        om.update(f, [_obs(pts)])
+    (o,) = om.obstacles()
+    q = (o.points - poses[0][:3, 3]) @ poses[0][:3, :3]
+    assert np.median(_box_distance((0.3, 0.2, 0.1), q)) < 0.005
+
+
+def test_a_jump_beyond_the_per_frame_limits_is_not_followed():
+    # 3 cm a frame: more than follow_max_m allows, within what ICP finds
+    poses, views = _moving_box_views(3, 0.03, 0.0, 0.002)
+    for limit, followed in ((ObstacleMapConfig().follow_max_m, False), (0.1, True)):
+        om = ObstacleMap(ObstacleMapConfig(follow_max_m=limit))
+        moved = 0
+        for f, pts in enumerate(views):
+            moved += om.follow(f, [_obs(pts)])
+            om.update(f, [_obs(pts)])
+        assert (moved > 0) == followed

@@ -4,6 +4,7 @@ indirect signs (partial and full overlap), target fringes."""
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 import synthetic as S
 
 from orbitsight.map.builder import MapBuilder, MapConfig
-from orbitsight.map.obstacles import ObstacleConfig, Plane, residual_obstacles
+from orbitsight.map.obstacles import ObstacleConfig, ObstacleObservation, Plane, residual_obstacles
 from orbitsight.map.voxel import VoxelConfig
 
 R = S.rays()
@@ -63,6 +64,30 @@ def test_known_plane_is_reused_and_small_planes_are_not_background():
     depth, _ = S.depth_frame(small)
     res = _run(depth)
     assert res.planes == [] and len(res.obstacles) == 1
+
+
+def test_hull_seen_only_in_strips_across_the_view_is_background_and_a_blanket_is_not():
+    # a textureless hull panel has stereo depth only along its seams: strips 2 px wide
+    # every 25 px, under plane_min_area_m2 in all, but spread over the whole view
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    seams = WALL.copy()
+    seams[(u % 25 >= 2) & (v % 25 >= 2)] = np.inf
+    depth, _ = S.depth_frame(seams)
+    seen = depth.valid[::2, ::2].sum()
+    old = _run(depth, cfg=replace(CFG, plane_wide_m=np.inf))  # the area rule alone
+    assert old.planes == [] and old.residual.sum() > 0.9 * seen
+    res = _run(depth)
+    assert len(res.planes) == 1 and res.obstacles == [] and res.residual.sum() == 0
+    # the largest blanket the catalog's obstacles come in, flat, 0.8 x 0.8 m: too
+    # small and too narrow to be hull, an obstacle whole
+    plate = S.plane_hits(R, [0, 0, -1], [0, 0, 1.5])
+    x, y = (u - S.K[0, 2]) / S.K[0, 0] * 1.5, (v - S.K[1, 2]) / S.K[1, 1] * 1.5
+    plate[(np.abs(x) > 0.4) | (np.abs(y) > 0.4)] = np.inf
+    depth, idx = S.depth_frame(plate)
+    res = _run(depth)
+    assert res.planes == []
+    (ob,) = res.obstacles
+    assert (ob.mask & (idx == 0)).sum() > 0.9 * (idx[::2, ::2] == 0).sum()
 
 
 def test_target_mask_and_model_explain_their_points():
@@ -326,3 +351,20 @@ def test_a_band_hugging_a_thin_targets_mask_is_its_fringe_though_larger_than_it(
     clear = plate & ~cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     obs = _run(depth, masks=[target], scores=[1.0]).obstacles
     assert obs and (np.any([o.mask for o in obs], axis=0) & clear).sum() > 0.9 * clear.sum()
+
+
+def test_an_obstacle_touching_a_target_the_fit_skipped_is_not_followed():
+    # the target (ball A, 1.6 m) was detected but not placed; B touches it in 3-D, C
+    # overlaps it only in the image, 40 cm nearer
+    a_hits = S.sphere_hits(R, BALL_C, BALL_R)
+    for centre, followed in ((BALL_C + [0.0, BALL_R + 0.045, 0.0], False),
+                             (BALL_C * 1.2 / 1.6 + [0.0, 0.1, 0.0], True)):
+        depth, idx = _frame(a_hits, S.sphere_hits(R, centre, 0.05))
+        ob = ObstacleObservation(depth.points_cam[idx == 2].astype(np.float64), idx == 2,
+                                 "residual")
+        builder = MapBuilder(S.K, S.DIST)
+        assert builder._followable([ob], depth, np.eye(4), [idx == 1], []) == (
+            [ob] if followed else [])
+        # once the target is placed, its model explains its fringe: B is followed too
+        placed = [S.estimate("fuel_tank", S.pose(BALL_C), detection=0)]
+        assert builder._followable([ob], depth, np.eye(4), [idx == 1], placed) == [ob]

@@ -16,11 +16,20 @@ import itertools
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
+from orbitsight.camera import invert_transform, transform_points
 from orbitsight.map.fusion import FusionConfig, ObjectFusion
 from orbitsight.map.obstacle_map import ObstacleMap, ObstacleMapConfig
-from orbitsight.map.obstacles import ObstacleConfig, Plane, ResidualFrame, residual_obstacles
+from orbitsight.map.obstacles import (
+    ObstacleConfig,
+    ObstacleObservation,
+    Plane,
+    ResidualFrame,
+    residual_obstacles,
+)
 from orbitsight.map.types import SceneMap
 from orbitsight.map.voxel import VoxelConfig, VoxelMap
 from orbitsight.structures import DepthFrame, ObjectEstimate
@@ -93,6 +102,8 @@ class MapBuilder:
                  m.observations >= self.cfg.fusion.min_observations],
                 self.planes, self.cfg.obstacles, detector_masks)
             self.planes = res.planes
+            self.obstacle_map.follow(frame, self._followable(res.obstacles, layer, T_world_cam,
+                                                             target_masks, estimates))
             if self.cfg.obstacle_map.carve:
                 self.obstacle_map.carve(T_world_cam, self.K, self.dist, depth.depth)
             confirmed = self.cfg.obstacle_map.min_support if depth.source == "sensor" else 1
@@ -111,6 +122,39 @@ class MapBuilder:
         timing["voxel"] = (time.perf_counter() - t2) * 1e3
         self.frames += 1
         return timing
+
+    def _followable(self, observations: list[ObstacleObservation], layer: DepthFrame,
+                    T_world_cam: np.ndarray, target_masks: list[np.ndarray],
+                    estimates: list[ObjectEstimate]) -> list[ObstacleObservation]:
+        """The observations that touch no detection the fit did not place: none of their
+        points within the fringe gap (``ObstacleConfig.fringe_gap_m`` plus the dilation
+        band at their depth) of that detection's depth within
+        ``ObstacleMapConfig.follow_skipped_px`` of them in the image."""
+        placed = {e.detection for e in estimates}
+        skipped = [m for i, m in enumerate(target_masks) if i not in placed and m.any()]
+        r = self.cfg.obstacle_map.follow_skipped_px
+        if not skipped or r <= 0:
+            return observations
+        ocfg = self.cfg.obstacles
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        finite = np.isfinite(layer.depth)
+        T_cam_world = invert_transform(T_world_cam)
+        out = []
+        for ob in observations:
+            near = cv2.dilate(ob.mask.astype(np.uint8), kernel).astype(bool) & finite
+            pc = transform_points(T_cam_world, ob.points_world)
+            band_m = ((ocfg.target_dilate_px + ocfg.stride_px) * float(np.median(pc[:, 2]))
+                      / self.K[0, 0])
+            touches = False
+            for m in skipped:
+                tgt = layer.points_cam[near & m]
+                if len(tgt) and np.isfinite(cKDTree(tgt).query(
+                        pc, k=1, distance_upper_bound=ocfg.fringe_gap_m + band_m)[0]).any():
+                    touches = True
+                    break
+            if not touches:
+                out.append(ob)
+        return out
 
     def scene(self) -> SceneMap:
         """The output map: objects seen often enough, obstacles, the voxel map."""

@@ -6,7 +6,9 @@ voxel-downsampled after each merge, each voxel counting the frames whose points 
 in it (a depth sensor's frame counts as confirmation at once).  Before a frame's
 observations join, the frame's depth carves the map: a kept point that the camera now
 sees through (depth well beyond it all around its pixel) is gone, so an obstacle that
-moves leaves no trail, while one out of view or hidden keeps its points.  At output,
+moves leaves no trail, while one out of view or hidden keeps its points; before that,
+an obstacle seen to have moved since its reference view (ICP) moves its points with it
+(``ObstacleMap.follow``), so a moving obstacle's frames add up.  At output,
 voxels fewer than ``min_support`` stereo frames saw are dropped (stereo's errors move
 with the viewpoint), points within a margin of a map target's surface are dropped (a
 target is never reported as an obstacle), obstacles that touch (points within
@@ -70,6 +72,36 @@ class ObstacleMapConfig:
     carve_window_px: int = 2
     """... everywhere within this many pixels of its pixel, all with depth (so a point
     at a silhouette, or over a hole in stereo depth, is kept)."""
+    follow: bool = True
+    """Follow an obstacle that moves (``ObstacleMap.follow``): when a frame's
+    observation lies where its map obstacle has moved to, the kept points move with it,
+    so the frames' support adds up on the obstacle and not on the voxels it passed."""
+    follow_min_m: float = 0.005
+    """A motion is taken only when it moves the observation's points this much (median)
+    ..."""
+    follow_max_m: float = 0.02
+    """... and at most this much per frame since the obstacle's reference view ..."""
+    follow_max_deg: float = 3.0
+    """... turning it at most this much per frame (what the map can follow: a loose
+    object drifting; the generator's move at most 4 mm and 1.4 degrees a frame) ..."""
+    follow_inlier_m: float = 0.01
+    """... and when it puts at least ``follow_fraction`` of the observation's points
+    within this distance of the reference view's ..."""
+    follow_fraction: float = 0.5
+    """... and ``follow_gain`` more of them than no motion does."""
+    follow_gain: float = 0.15
+    """See ``follow_inlier_m``."""
+    follow_skipped_px: int = 10
+    """``MapBuilder`` does not follow an observation that touches a detection the
+    frame's fit did not place (in 3-D, as a target's fringe does: ``ObstacleConfig``'s
+    ``fringe_gap_m``, with that detection's depth within this many pixels of it): a
+    moving target that could not be placed carries its fringe along, and following
+    would confirm it (f693701's moving fuel tank, never placed with stereo: a 26 cm
+    sliver of it, followed through three motions, became a map obstacle)."""
+    follow_stale_frames: int = 8
+    """A reference view this many frames old that no motion was found against is
+    replaced by the frame's observation: an obstacle that has not moved is compared
+    with a recent view, so the per-frame limits never add up to a large motion."""
 
 
 def voxel_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> np.ndarray:
@@ -164,6 +196,12 @@ class _Entry:
     """(M,) frames whose points fell in each kept voxel (``min_support``)."""
     frames: set[int] = field(default_factory=set)
     signs: set[str] = field(default_factory=set)
+    anchor: np.ndarray | None = None
+    """(K, 3) its reference view: an observation that joined it, voxel-downsampled, at
+    the pose its points are in (``follow``: the first, then the one of its latest
+    motion)."""
+    anchor_frame: int = -1
+    """The frame of ``anchor``."""
 
 
 class ObstacleMap:
@@ -174,6 +212,11 @@ class ObstacleMap:
         self.cfg = cfg
         self.entries: list[_Entry] = []
         self._ids = ids if ids is not None else itertools.count(1)
+
+    def _hits(self, points: np.ndarray) -> list[_Entry]:
+        """The map obstacles that (N, 3) observed points are on (``merge_fraction``)."""
+        return [e for e in self.entries
+                if _overlap(e.points, points, self.cfg.merge_m) >= self.cfg.merge_fraction]
 
     def carve(self, T_world_cam: np.ndarray, K: np.ndarray, dist: np.ndarray,
               depth: np.ndarray) -> int:
@@ -210,6 +253,33 @@ class ObstacleMap:
                     self.entries.remove(e)
         return removed
 
+    def follow(self, frame: int, observations: list[ObstacleObservation]) -> int:
+        """Move the map obstacles that have moved; returns how many moved.
+
+        An observation that overlaps exactly one map obstacle (as ``update`` joins them)
+        is registered to the obstacle's reference view (point-to-point ICP, Open3D);
+        a motion within the per-frame limits that clearly improves the fit
+        (``follow_*``) moves the obstacle's points, and this frame's observation becomes
+        its reference view.  Call before ``carve``: points of where the obstacle was
+        that the frame now sees through would otherwise be gone before they moved."""
+        if not self.cfg.follow or not self.entries:
+            return 0
+        moved = 0
+        for ob in observations:
+            if len(ob.points_world) < self.cfg.min_points:
+                continue
+            hits = self._hits(ob.points_world)
+            if len(hits) != 1 or hits[0].anchor is None:
+                continue
+            e = hits[0]
+            M = _rigid_motion(e.anchor, ob.points_world, frame - e.anchor_frame, self.cfg)
+            if M is not None:
+                e.points = transform_points(M, e.points)
+                moved += 1
+            if M is not None or frame - e.anchor_frame >= self.cfg.follow_stale_frames:
+                e.anchor = None  # this frame's observation, as it joins
+        return moved
+
     def update(self, frame: int, observations: list[ObstacleObservation],
                support: float = 1.0) -> list[int]:
         """Fuse one frame's obstacle observations; returns the map id each went to.
@@ -221,12 +291,7 @@ class ObstacleMap:
             if len(ob.points_world) == 0:
                 out.append(-1)
                 continue
-            hits = []
-            for e in self.entries:
-                d, _ = cKDTree(e.points).query(ob.points_world, k=1,
-                                               distance_upper_bound=self.cfg.merge_m)
-                if np.isfinite(d).mean() >= self.cfg.merge_fraction:
-                    hits.append(e)
+            hits = self._hits(ob.points_world)
             if hits:
                 keep = hits[0]
                 for e in hits[1:]:
@@ -245,6 +310,8 @@ class ObstacleMap:
                                                       self.cfg.voxel_m, self.cfg.max_points)
             keep.frames.add(frame)
             keep.signs.add(ob.sign)
+            if keep.anchor is None or len(hits) > 1:
+                keep.anchor, keep.anchor_frame = new, frame
             out.append(keep.id)
         return out
 
@@ -276,6 +343,40 @@ class ObstacleMap:
                                    observations=len(frames), first_frame=min(frames),
                                    last_frame=max(frames)))
         return out
+
+
+def _overlap(points: np.ndarray, obs: np.ndarray, dist_m: float) -> float:
+    """The share of ``obs`` (N, 3) within ``dist_m`` of ``points`` (M, 3)."""
+    d, _ = cKDTree(points).query(obs, k=1, distance_upper_bound=dist_m)
+    return float(np.isfinite(d).mean())
+
+
+def _rigid_motion(anchor: np.ndarray, obs: np.ndarray, frames: int,
+                  cfg: ObstacleMapConfig) -> np.ndarray | None:
+    """(4, 4) world-frame motion that carries an obstacle's reference view ``anchor``
+    (K, 3), ``frames`` frames old, onto an observation ``obs`` (N, 3) of it, or None
+    when there is no clear motion within the limits (``ObstacleMapConfig.follow_*``)."""
+    import open3d as o3d
+
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obs))
+    src = src.voxel_down_sample(cfg.voxel_m)
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(anchor))
+    est = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+    crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30)
+    T = np.eye(4)
+    for r in (cfg.merge_m, cfg.merge_m / 2, cfg.merge_m / 4):  # coarse to fine
+        T = o3d.pipelines.registration.registration_icp(src, dst, r, T, est, crit).transformation
+    q = np.asarray(src.points)
+    moved = transform_points(T, q)
+    shift = float(np.median(np.linalg.norm(moved - q, axis=1)))
+    turn = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    n = max(frames, 1)
+    if not cfg.follow_min_m <= shift <= cfg.follow_max_m * n or turn > cfg.follow_max_deg * n:
+        return None
+    before, after = (_overlap(anchor, x, cfg.follow_inlier_m) for x in (q, moved))
+    if after < cfg.follow_fraction or after - before < cfg.follow_gain:
+        return None
+    return invert_transform(np.asarray(T))
 
 
 def _touching(kept: list, dist_m: float, min_pairs: int) -> list[list[int]]:

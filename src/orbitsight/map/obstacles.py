@@ -59,8 +59,16 @@ class ObstacleConfig:
     plane_distance_z2: float = 0.004
     """... plus this times z^2 (stereo depth noise grows with the square of the range)."""
     plane_min_area_m2: float = 0.8
-    """A RANSAC plane is background only if its inliers cover this area (voxel count
-    times voxel area): larger than any obstacle of the catalog's kinds."""
+    """A RANSAC plane is background if its inliers cover this area (voxel count
+    times voxel area): larger than any obstacle of the catalog's kinds ..."""
+    plane_wide_m: float = 1.0
+    """... or if they cover ``plane_wide_area_m2`` and spread this wide along both of the
+    plane's principal directions (5th to 95th percentile): wider than any obstacle (a
+    blanket is at most 0.8 m a side).  Hull seen between targets: f1394402's, 2.0 x 1.5 m
+    wide with 0.63-0.78 m^2 of inliers in every frame, was never background before and
+    became five map obstacles."""
+    plane_wide_area_m2: float = 0.3
+    """See ``plane_wide_m``."""
     max_planes: int = 3
     """Planes sought per frame."""
     ransac_iterations: int = 200
@@ -212,6 +220,15 @@ def _model(class_name: str, params: tuple):
     return get_template(class_name).instantiate(dict(params), lod=2)
 
 
+def _spread(points: np.ndarray) -> float:
+    """The smaller of a flat point set's two extents along its principal directions,
+    5th to 95th percentile."""
+    q = points - points.mean(axis=0)
+    _, _, Vt = np.linalg.svd(q, full_matrices=False)
+    c = q @ Vt[:2].T
+    return float((np.percentile(c, 95, axis=0) - np.percentile(c, 5, axis=0)).min())
+
+
 def find_planes(points: np.ndarray, range_m: float,
                 cfg: ObstacleConfig) -> list[tuple[np.ndarray, float]]:
     """Large planes (n (3,), d) in (N, 3) points of one frame, same frame as the points;
@@ -221,7 +238,8 @@ def find_planes(points: np.ndarray, range_m: float,
     o3d.utility.random.seed(0)  # RANSAC: the same frame gives the same planes
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd = pcd.voxel_down_sample(cfg.voxel_m * 2)
-    min_inliers = cfg.plane_min_area_m2 / (cfg.voxel_m * 2) ** 2
+    cell_m2 = (cfg.voxel_m * 2) ** 2
+    min_inliers = min(cfg.plane_min_area_m2, cfg.plane_wide_area_m2) / cell_m2
     thr = cfg.plane_distance_m + cfg.plane_distance_z2 * range_m ** 2
     planes = []
     for _ in range(cfg.max_planes):
@@ -229,7 +247,10 @@ def find_planes(points: np.ndarray, range_m: float,
             break
         # probability 1: no early stop, which depends on thread timing (fit.support)
         model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations, probability=1.0)
-        if len(inl) < min_inliers:
+        area = len(inl) * cell_m2
+        if area < cfg.plane_min_area_m2 and not (
+                area >= cfg.plane_wide_area_m2
+                and _spread(np.asarray(pcd.points)[inl]) >= cfg.plane_wide_m):
             break
         n = np.asarray(model[:3], np.float64)
         s = np.linalg.norm(n)
