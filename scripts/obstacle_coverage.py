@@ -3,8 +3,9 @@
 For every true obstacle of a generated recording (its mesh at the last frame's pose,
 2000 surface samples), the share of its surface within 2 cm of:
 
-- ``depth``: any valid depth point in the workspace, over every processed frame (every
-  second pixel), world frame: what the camera measured at all;
+- ``depth``: any valid depth point in the workspace of the depth the residual layer is
+  taken from (with stereo, the obstacle layer: ``DepthFrame.loose``), over every
+  processed frame (every second pixel), world frame: what the camera measured at all;
 - ``residual``: the residual layer's points (depth no target or background explains);
 - ``observations``: the points of the frames' obstacle clusters;
 - ``map``: the final map's obstacle points (what ``orbitsight eval`` scores).
@@ -70,7 +71,11 @@ def main() -> None:
         res = process_frame(rec, f, detector, cfg)
         T = rec.T_world_cam(f)
         builder.update(f, T, res.depth, res.masks, res.scores, res.objects, res.detector_masks)
-        z, P = res.depth.depth, res.depth.points_cam
+        # the depth the residual layer is taken from (with stereo, the obstacle layer)
+        layer = res.depth
+        if cfg.map.obstacles.loose_depth and res.depth.loose is not None:
+            layer = res.depth.loose
+        z, P = layer.depth, layer.points_cam
         lo, hi = cfg.map.obstacles.z_range_m
         with np.errstate(invalid="ignore"):
             seen = np.isfinite(z) & (z >= lo) & (z <= hi)
