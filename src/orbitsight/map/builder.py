@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from orbitsight.camera import invert_transform, transform_points
 from orbitsight.map.fusion import FusionConfig, ObjectFusion
@@ -29,6 +28,7 @@ from orbitsight.map.obstacles import (
     Plane,
     ResidualFrame,
     residual_obstacles,
+    touches_in_3d,
 )
 from orbitsight.map.types import SceneMap
 from orbitsight.map.voxel import VoxelConfig, VoxelMap
@@ -126,16 +126,14 @@ class MapBuilder:
     def _followable(self, observations: list[ObstacleObservation], layer: DepthFrame,
                     T_world_cam: np.ndarray, target_masks: list[np.ndarray],
                     estimates: list[ObjectEstimate]) -> list[ObstacleObservation]:
-        """The observations that touch no detection the fit did not place: none of their
-        points within the fringe gap (``ObstacleConfig.fringe_gap_m`` plus the dilation
-        band at their depth) of that detection's depth within
+        """The observations that touch no detection the fit did not place, in 3-D as a
+        target's fringe does (``touches_in_3d``), with that detection's depth within
         ``ObstacleMapConfig.follow_skipped_px`` of them in the image."""
         placed = {e.detection for e in estimates}
         skipped = [m for i, m in enumerate(target_masks) if i not in placed and m.any()]
         r = self.cfg.obstacle_map.follow_skipped_px
         if not skipped or r <= 0:
             return observations
-        ocfg = self.cfg.obstacles
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         finite = np.isfinite(layer.depth)
         T_cam_world = invert_transform(T_world_cam)
@@ -143,16 +141,9 @@ class MapBuilder:
         for ob in observations:
             near = cv2.dilate(ob.mask.astype(np.uint8), kernel).astype(bool) & finite
             pc = transform_points(T_cam_world, ob.points_world)
-            band_m = ((ocfg.target_dilate_px + ocfg.stride_px) * float(np.median(pc[:, 2]))
-                      / self.K[0, 0])
-            touches = False
-            for m in skipped:
-                tgt = layer.points_cam[near & m]
-                if len(tgt) and np.isfinite(cKDTree(tgt).query(
-                        pc, k=1, distance_upper_bound=ocfg.fringe_gap_m + band_m)[0]).any():
-                    touches = True
-                    break
-            if not touches:
+            z = float(np.median(pc[:, 2]))
+            if not any(touches_in_3d(tgt, pc, z, self.K[0, 0], self.cfg.obstacles)
+                       for tgt in (layer.points_cam[near & m] for m in skipped) if len(tgt)):
                 out.append(ob)
         return out
 

@@ -214,6 +214,18 @@ def explained_by_models(points_world: np.ndarray, models: list[MapObject],
     return out
 
 
+def touches_in_3d(target_points: np.ndarray, points: np.ndarray, z: float, fx: float,
+                  cfg: ObstacleConfig) -> bool:
+    """Whether any of (N, 3) ``points`` lies within ``fringe_gap_m`` of (M, 3)
+    ``target_points`` (same frame), plus the footprint at depth ``z`` of the band that keeps
+    clusters off a target in the image (``target_dilate_px`` + ``stride_px``): the 3-D
+    contact of a target's fringe."""
+    band_m = (cfg.target_dilate_px + cfg.stride_px) * z / fx
+    gap, _ = cKDTree(target_points).query(points, k=1,
+                                          distance_upper_bound=cfg.fringe_gap_m + band_m)
+    return bool(np.isfinite(gap).any())
+
+
 @lru_cache(maxsize=64)
 def _model(class_name: str, params: tuple):
     """The class's lod-2 model at these parameters (cached: map objects change slowly)."""
@@ -529,9 +541,7 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         own = P[cl & finite]
         if not tgt.any() or not len(own):
             return k
-        band_m = (cfg.target_dilate_px + cfg.stride_px) * z_cluster / fx
-        gap, _ = cKDTree(P[tgt]).query(own, k=1, distance_upper_bound=cfg.fringe_gap_m + band_m)
-        if np.isfinite(gap).any():
+        if touches_in_3d(P[tgt], own, z_cluster, fx, cfg):
             return k
     return None
 
