@@ -74,7 +74,7 @@ def test_hull_seen_only_in_strips_across_the_view_is_background_and_a_blanket_is
     seams[(u % 25 >= 2) & (v % 25 >= 2)] = np.inf
     depth, _ = S.depth_frame(seams)
     seen = depth.valid[::2, ::2].sum()
-    old = _run(depth, cfg=replace(CFG, plane_wide_m=np.inf))  # the area rule alone
+    old = _run(depth, cfg=replace(CFG, plane_wide_m=np.inf, plane_long_m=np.inf))  # area alone
     assert old.planes == [] and old.residual.sum() > 0.9 * seen
     res = _run(depth)
     assert len(res.planes) == 1 and res.obstacles == [] and res.residual.sum() == 0

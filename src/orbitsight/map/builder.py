@@ -20,12 +20,12 @@ import cv2
 import numpy as np
 
 from orbitsight.camera import invert_transform, transform_points
+from orbitsight.map.background import Background, Plane
 from orbitsight.map.fusion import FusionConfig, ObjectFusion
 from orbitsight.map.obstacle_map import ObstacleMap, ObstacleMapConfig
 from orbitsight.map.obstacles import (
     ObstacleConfig,
     ObstacleObservation,
-    Plane,
     ResidualFrame,
     residual_obstacles,
     touches_in_3d,
@@ -62,7 +62,8 @@ class MapBuilder:
         self.fusion = ObjectFusion(cfg.fusion, ids)
         self.obstacle_map = ObstacleMap(cfg.obstacle_map, ids)
         self.voxels = VoxelMap(cfg.voxel) if cfg.voxel_map else None
-        self.planes: list[Plane] = []
+        self.background = Background(cfg.obstacles)
+        """Background planes so far, with where each was seen (``map/background.py``)."""
         self.frames = 0
         self.last: ResidualFrame | None = None
         """The latest frame's residual layer (for inspection)."""
@@ -100,8 +101,16 @@ class MapBuilder:
                 layer, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and
                  m.observations >= self.cfg.fusion.min_observations],
-                self.planes, self.cfg.obstacles, detector_masks)
-            self.planes = res.planes
+                self.background, self.cfg.obstacles, detector_masks)
+            ob_cfg = self.cfg.obstacles
+            self.background.observe(frame, res.plane_points)
+            if self.background.planes:
+                # points the map kept before the background explained them (a plane
+                # found later, or seen since where they lie behind it) are the
+                # background's
+                cam = T_world_cam[:3, 3]
+                self.obstacle_map.drop(lambda p: self.background.explains(
+                    p, cam, ob_cfg.plane_distance_m, ob_cfg.plane_behind))
             self.obstacle_map.follow(frame, self._followable(res.obstacles, layer, T_world_cam,
                                                              target_masks, estimates))
             if self.cfg.obstacle_map.carve:
@@ -122,6 +131,11 @@ class MapBuilder:
         timing["voxel"] = (time.perf_counter() - t2) * 1e3
         self.frames += 1
         return timing
+
+    @property
+    def planes(self) -> list[Plane]:
+        """The background planes so far, world."""
+        return self.background.planes
 
     def _followable(self, observations: list[ObstacleObservation], layer: DepthFrame,
                     T_world_cam: np.ndarray, target_masks: list[np.ndarray],

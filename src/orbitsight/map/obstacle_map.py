@@ -246,12 +246,22 @@ class ObstacleMap:
             margin = self.cfg.carve_margin_m + self.cfg.carve_margin_z2 * pc[ok, 2] ** 2
             gone = np.zeros(len(pc), bool)
             gone[ok] = zmin[v, u] > pc[ok, 2] + margin
-            if gone.any():
-                removed += int(gone.sum())
-                e.points, e.support = e.points[~gone], e.support[~gone]
-                if len(e.points) == 0:
-                    self.entries.remove(e)
+            removed += self._remove(e, gone)
         return removed
+
+    def drop(self, explained) -> int:
+        """Drop the kept points that ``explained`` ((N, 3) world -> (N,) bool) marks,
+        as the background does once it is known (``Background.explains``); returns how
+        many.  Obstacles left without points leave the map."""
+        return sum(self._remove(e, explained(e.points)) for e in list(self.entries))
+
+    def _remove(self, e: _Entry, gone: np.ndarray) -> int:
+        """Drop the ``gone`` (M,) points of entry ``e`` (and ``e`` when none is left)."""
+        if gone.any():
+            e.points, e.support = e.points[~gone], e.support[~gone]
+            if len(e.points) == 0:
+                self.entries.remove(e)
+        return int(gone.sum())
 
     def follow(self, frame: int, observations: list[ObstacleObservation]) -> int:
         """Move the map obstacles that have moved; returns how many moved.

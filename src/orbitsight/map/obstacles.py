@@ -7,7 +7,9 @@ minus what the background explains.  The background of an orbital scene is hull
 panels and open space: space gives no depth, and the panels are explained by
 large planes found with Open3D's RANSAC ``segment_plane`` (kept only when their
 inliers cover a large area, so a blanket or a bracket plate is not taken for
-hull), remembered across frames in the world frame.
+hull), remembered across frames in the world frame with where each was seen
+(``orbitsight.map.background``: depth behind a panel, where the panel was seen, is
+background too).
 
 The rest is clustered in 3-D with DBSCAN (Open3D ``cluster_dbscan``) on a
 voxel-downsampled cloud.  Clustering in 3-D rather than by connected components
@@ -32,6 +34,7 @@ from scipy.spatial import cKDTree
 
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
+from orbitsight.map.background import Background, Plane, find_planes, merge_planes
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
 from orbitsight.structures import DepthFrame, Detection
@@ -68,7 +71,20 @@ class ObstacleConfig:
     wide with 0.63-0.78 m^2 of inliers in every frame, was never background before and
     became five map obstacles."""
     plane_wide_area_m2: float = 0.3
-    """See ``plane_wide_m``."""
+    """See ``plane_wide_m`` and ``plane_long_m``."""
+    plane_long_m: float = 1.2
+    """... or if they cover ``plane_wide_area_m2`` and spread this long along their
+    principal direction: longer than any flat obstacle (a 0.8 m blanket spreads at most
+    0.77 m along its diagonal; a 1.2 m cable covers 0.05 m^2).  Hull seen in a strip:
+    f1494502's, 1.75 x 0.85 m with 0.12-0.67 m^2 of inliers per frame and 0.63 m^2 over
+    all its frames, was never background and left three map obstacles of hull.  The
+    length is that of one part of the inliers, joined across gaps up to ``plane_gap_m``:
+    map92002d's 0.8 m blanket and a few coplanar points of a panel and a rail (5 % of
+    the inliers) spread 1.5 m, and as background the blanket's plane took 99 -> 34 % of
+    its surface out of the map; its largest part spreads 0.73 m.  f1494502's strip is
+    two parts 9-12 cm apart (a target stands on the hull between them)."""
+    plane_gap_m: float = 0.12
+    """See ``plane_long_m``."""
     max_planes: int = 3
     """Planes sought per frame."""
     ransac_iterations: int = 200
@@ -77,6 +93,13 @@ class ObstacleConfig:
     """A new plane within this angle ..."""
     plane_merge_m: float = 0.03
     """... and this offset of a known one is the same background plane."""
+    plane_behind: bool = True
+    """Depth beyond a background plane, where the plane was seen (within
+    ``plane_behind_margin_m`` of its inliers over the frames), is background: a hull panel
+    is opaque, and stereo's errors on it land behind it too (f1494501's and f1494503's
+    hull, map obstacles of points 3-8 cm behind the hull's face)."""
+    plane_behind_margin_m: float = 0.06
+    """See ``plane_behind``."""
     voxel_m: float = 0.015
     """Voxel size of the downsampled residual cloud."""
     cluster_eps_m: float = 0.045
@@ -153,19 +176,6 @@ class ObstacleConfig:
 
 
 @dataclass(frozen=True)
-class Plane:
-    """A background plane n . x + d = 0 in the world frame."""
-
-    normal: np.ndarray
-    """(3,) float64 unit normal, world."""
-    offset: float
-
-    def distance(self, points_world: np.ndarray) -> np.ndarray:
-        """(N,) absolute distance of (N, 3) world points, metres."""
-        return np.abs(points_world @ self.normal + self.offset)
-
-
-@dataclass(frozen=True)
 class ObstacleObservation:
     """One obstacle cluster seen in one frame."""
 
@@ -192,6 +202,8 @@ class ResidualFrame:
     obstacles: list[ObstacleObservation]
     hidden: list[int]
     """Map ids of known targets hidden in this frame."""
+    plane_points: list[tuple[Plane, np.ndarray]] = field(default_factory=list)
+    """Each of ``planes`` with its inliers in this frame, (N, 3) world (``Background``)."""
 
 
 def explained_by_models(points_world: np.ndarray, models: list[MapObject],
@@ -230,57 +242,6 @@ def touches_in_3d(target_points: np.ndarray, points: np.ndarray, z: float, fx: f
 def _model(class_name: str, params: tuple):
     """The class's lod-2 model at these parameters (cached: map objects change slowly)."""
     return get_template(class_name).instantiate(dict(params), lod=2)
-
-
-def _spread(points: np.ndarray) -> float:
-    """The smaller of a flat point set's two extents along its principal directions,
-    5th to 95th percentile."""
-    q = points - points.mean(axis=0)
-    _, _, Vt = np.linalg.svd(q, full_matrices=False)
-    c = q @ Vt[:2].T
-    return float((np.percentile(c, 95, axis=0) - np.percentile(c, 5, axis=0)).min())
-
-
-def find_planes(points: np.ndarray, range_m: float,
-                cfg: ObstacleConfig) -> list[tuple[np.ndarray, float]]:
-    """Large planes (n (3,), d) in (N, 3) points of one frame, same frame as the points;
-    ``range_m`` (typical camera distance) sets the inlier distance."""
-    import open3d as o3d
-
-    o3d.utility.random.seed(0)  # RANSAC: the same frame gives the same planes
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd = pcd.voxel_down_sample(cfg.voxel_m * 2)
-    cell_m2 = (cfg.voxel_m * 2) ** 2
-    min_inliers = min(cfg.plane_min_area_m2, cfg.plane_wide_area_m2) / cell_m2
-    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * range_m ** 2
-    planes = []
-    for _ in range(cfg.max_planes):
-        if len(pcd.points) < max(min_inliers, 3):
-            break
-        # probability 1: no early stop, which depends on thread timing (fit.support)
-        model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations, probability=1.0)
-        area = len(inl) * cell_m2
-        if area < cfg.plane_min_area_m2 and not (
-                area >= cfg.plane_wide_area_m2
-                and _spread(np.asarray(pcd.points)[inl]) >= cfg.plane_wide_m):
-            break
-        n = np.asarray(model[:3], np.float64)
-        s = np.linalg.norm(n)
-        planes.append((n / s, float(model[3]) / s))
-        pcd = pcd.select_by_index(inl, invert=True)
-    return planes
-
-
-def merge_planes(known: list[Plane], new: list[Plane], cfg: ObstacleConfig) -> list[Plane]:
-    """``known`` plus the planes of ``new`` that are not already known."""
-    out = list(known)
-    cos = np.cos(np.radians(cfg.plane_merge_deg))
-    for p in new:
-        if not any(abs(p.normal @ q.normal) > cos and abs(
-                p.offset - np.sign(p.normal @ q.normal) * q.offset) < cfg.plane_merge_m
-                   for q in out):
-            out.append(p)
-    return out
 
 
 def hidden_targets(depth: DepthFrame, T_world_cam: np.ndarray, K: np.ndarray, dist: np.ndarray,
@@ -394,7 +355,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                        target_scores: list[float], T_world_cam: np.ndarray, K: np.ndarray,
                        dist: np.ndarray, models: list[MapObject],
                        hidden_candidates: list[MapObject] = (),
-                       known_planes: list[Plane] = (),
+                       known_planes: Background | list[Plane] = (),
                        cfg: ObstacleConfig = ObstacleConfig(),
                        detector_masks: list[np.ndarray] | None = None) -> ResidualFrame:
     """The residual layer of one frame and its obstacle clusters.
@@ -403,7 +364,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     masks of this frame's detections with their scores; models: known target
     models in the world (map objects, this frame's included) whose surfaces explain
     points; hidden_candidates: those not detected in this frame (full-overlap
-    test); known_planes: background planes found in earlier frames;
+    test); known_planes: the background so far (``Background``, or a list of planes
+    found in earlier frames);
     detector_masks: the detections' masks before the min-cut, in the same order
     (``ObstacleConfig.own_cut_parts``).
     """
@@ -434,18 +396,24 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     P_cam = depth.points_cam[vs, us].astype(np.float64)
     P_world = transform_points(T_world_cam, P_cam)
     keep = ~explained_by_models(P_world, list(models), cfg.model_margin_m)
-    # background: known planes first, then large new planes in what is left
-    planes = list(known_planes)
-    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * P_cam[:, 2] ** 2
-    bg = np.zeros(len(P_world), bool)
-    for p in planes:
-        bg |= p.distance(P_world) < thr
+    # background: known planes first (and what lies behind them), then large new
+    # planes in what is left
+    known = (known_planes if isinstance(known_planes, Background)
+             else Background(cfg, list(known_planes)))
+    planes = known.planes
+    thr = known.band(P_cam[:, 2])
+    on_plane = [p.distance(P_world) < thr for p in planes]
+    bg = np.logical_or.reduce(on_plane, axis=0) if on_plane else np.zeros(len(P_world), bool)
+    if cfg.plane_behind:
+        bg |= known.behind(P_world, T_world_cam[:3, 3], thr)
     rest = keep & ~bg
     z_med = float(np.median(P_cam[rest, 2])) if rest.any() else 1.0
-    new = [Plane(n, d) for n, d in find_planes(P_world[rest], z_med, cfg)]
-    planes = merge_planes(planes, new, cfg)
-    for p in planes[len(known_planes):]:
-        bg |= p.distance(P_world) < thr
+    n_known = len(planes)
+    planes = merge_planes(planes, [p for p, _ in find_planes(P_world[rest], z_med, cfg)], cfg)
+    for p in planes[n_known:]:
+        on_plane.append(p.distance(P_world) < thr)
+        bg |= on_plane[-1]
+    plane_points = [(p, P_world[on & keep]) for p, on in zip(planes, on_plane, strict=True)]
     background = np.zeros((h, w), bool)
     background[vs[bg], us[bg]] = True
     keep &= ~bg
@@ -470,7 +438,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
 
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
                           blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg)
-    return ResidualFrame(residual, background, planes, obstacles, sorted(hidden))
+    return ResidualFrame(residual, background, planes, obstacles, sorted(hidden),
+                         plane_points)
 
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,

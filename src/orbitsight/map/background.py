@@ -1,0 +1,250 @@
+"""The background of an orbital scene: hull panels, as planes in the world frame.
+
+Open space gives no depth; hull panels are large planes.  One frame's planes are
+found by Open3D's RANSAC ``segment_plane`` and taken for background when their
+inliers cover more than any obstacle could (``large_enough``).  ``Background`` keeps
+them across frames with where each was seen (the cells of a grid on the plane that its
+inliers fell in), so that depth behind a background plane, where the plane was seen,
+is background too: a panel is opaque, and what lies beyond it is the panel's own
+stereo error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from orbitsight.map.obstacles import ObstacleConfig
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A background plane n . x + d = 0 in the world frame."""
+
+    normal: np.ndarray
+    """(3,) float64 unit normal, world."""
+    offset: float
+
+    def distance(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) absolute distance of (N, 3) world points, metres."""
+        return np.abs(points_world @ self.normal + self.offset)
+
+    def same(self, other: Plane, cfg: ObstacleConfig) -> bool:
+        """Whether ``other`` is this plane (``plane_merge_deg``, ``plane_merge_m``)."""
+        c = float(self.normal @ other.normal)
+        return (abs(c) > np.cos(np.radians(cfg.plane_merge_deg))
+                and abs(self.offset - np.sign(c) * other.offset) < cfg.plane_merge_m)
+
+
+def extents(points: np.ndarray) -> tuple[float, float]:
+    """A flat point set's (N, 3) extents along its two principal directions, 5th to 95th
+    percentile: (smaller, larger)."""
+    if len(points) < 3:
+        return 0.0, 0.0
+    q = points - points.mean(axis=0)
+    _, _, Vt = np.linalg.svd(q, full_matrices=False)
+    c = q @ Vt[:2].T
+    e = np.sort(np.percentile(c, 95, axis=0) - np.percentile(c, 5, axis=0))
+    return float(e[0]), float(e[1])
+
+
+def large_enough(area_m2: float, ext: tuple[float, float], cells: Callable[[], np.ndarray],
+                 cfg: ObstacleConfig) -> bool:
+    """Whether a plane's inliers, covering ``area_m2`` with these ``extents``, are more
+    than any obstacle: ``plane_min_area_m2``; or ``plane_wide_area_m2`` spread
+    ``plane_wide_m`` both ways; or one part of them, its cells ((K, 2) int on a
+    ``2 * voxel_m`` grid on the plane, from ``cells()``) joined across gaps of up to
+    ``plane_gap_m``, covering ``plane_wide_area_m2`` and spreading ``plane_long_m`` one
+    way (a part: an obstacle plate and a few coplanar points of something else far
+    from it are not long)."""
+    if area_m2 >= cfg.plane_min_area_m2:
+        return True
+    if area_m2 < cfg.plane_wide_area_m2:
+        return False
+    if ext[0] >= cfg.plane_wide_m:
+        return True
+    if ext[1] < cfg.plane_long_m:
+        return False
+    cell_m = 2 * cfg.voxel_m
+    part = largest_part(cells(), int(round(cfg.plane_gap_m / cell_m)))
+    return (len(part) * cell_m ** 2 >= cfg.plane_wide_area_m2
+            and extents(np.c_[part * cell_m, np.zeros(len(part))])[1] >= cfg.plane_long_m)
+
+
+def largest_part(ij: np.ndarray, gap: int) -> np.ndarray:
+    """The cells of (K, 2) int grid cells ``ij`` in their largest group of cells linked
+    across gaps of up to ``gap`` cells (8-connected after a dilation by ``gap``)."""
+    from scipy import ndimage
+
+    ij = np.unique(np.asarray(ij, np.int64).reshape(-1, 2), axis=0)
+    if len(ij) < 2:
+        return ij
+    lo = ij.min(axis=0)
+    grid = np.zeros(tuple(ij.max(axis=0) - lo + 1), bool)
+    grid[tuple((ij - lo).T)] = True
+    if gap > 0:
+        grid = ndimage.binary_dilation(grid, np.ones((2 * gap + 1,) * 2, bool))
+    label, _ = ndimage.label(grid, np.ones((3, 3), bool))
+    of = label[tuple((ij - lo).T)]
+    return ij[of == np.argmax(np.bincount(of))]
+
+
+def find_planes(points: np.ndarray, range_m: float,
+                cfg: ObstacleConfig) -> list[tuple[Plane, np.ndarray]]:
+    """Large planes in (N, 3) points of one frame, same frame as the points; ``range_m``
+    (typical camera distance) sets the inlier distance.  Returns the planes large
+    enough for background (``large_enough``), each with its inliers (voxel centres at
+    ``2 * voxel_m``)."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(0)  # RANSAC: the same frame gives the same planes
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd = pcd.voxel_down_sample(cfg.voxel_m * 2)
+    cell_m2 = (cfg.voxel_m * 2) ** 2
+    min_inliers = min(cfg.plane_min_area_m2, cfg.plane_wide_area_m2) / cell_m2
+    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * range_m ** 2
+    planes = []
+    for _ in range(cfg.max_planes):
+        if len(pcd.points) < 3:
+            break
+        # probability 1: no early stop, which depends on thread timing (fit.support)
+        model, inl = pcd.segment_plane(thr, 3, cfg.ransac_iterations, probability=1.0)
+        n = np.asarray(model[:3], np.float64)
+        s = np.linalg.norm(n)
+        found = (Plane(n / s, float(model[3]) / s), np.asarray(pcd.points)[inl])
+        area = len(inl) * cell_m2
+
+        def cells(q: tuple[Plane, np.ndarray] = found) -> np.ndarray:
+            return PlaneTrack.new(q[0]).ij(q[1], 2 * cfg.voxel_m)
+
+        if len(inl) < min_inliers or not large_enough(area, extents(found[1]), cells, cfg):
+            break
+        planes.append(found)
+        pcd = pcd.select_by_index(inl, invert=True)
+    return planes
+
+
+def merge_planes(known: list[Plane], new: list[Plane], cfg: ObstacleConfig) -> list[Plane]:
+    """``known`` plus the planes of ``new`` that are not already known."""
+    out = list(known)
+    for p in new:
+        if not any(q.same(p, cfg) for q in out):
+            out.append(p)
+    return out
+
+
+_KEY = np.int64(1) << 31
+
+
+@dataclass(eq=False)
+class PlaneTrack:
+    """A plane seen in one frame or more, and where: the cells of a ``2 * voxel_m`` grid
+    on it that its inliers fell in."""
+
+    plane: Plane
+    origin: np.ndarray
+    """(3,) a point on the plane, the grid's origin."""
+    basis: np.ndarray
+    """(2, 3) orthonormal directions in the plane, the grid's axes."""
+    cells: np.ndarray
+    """(K,) sorted int64 keys of the cells seen."""
+    last_frame: int = -1
+
+    @classmethod
+    def new(cls, plane: Plane) -> PlaneTrack:
+        n = plane.normal
+        a = np.eye(3)[int(np.argmin(np.abs(n)))]
+        u = np.cross(n, a)
+        u /= np.linalg.norm(u)
+        return cls(plane, -plane.offset * n, np.stack([u, np.cross(n, u)]),
+                   np.zeros(0, np.int64))
+
+    def ij(self, points: np.ndarray, cell_m: float) -> np.ndarray:
+        """(N, 2) int64 grid cells of (N, 3) world points projected onto the plane."""
+        return np.floor((points - self.origin) @ self.basis.T / cell_m).astype(np.int64)
+
+    def add(self, points: np.ndarray, cell_m: float) -> None:
+        if len(points):
+            ij = self.ij(points, cell_m)
+            self.cells = np.union1d(self.cells, ij[:, 0] * _KEY + ij[:, 1])
+
+    def covers(self, points: np.ndarray, cell_m: float, margin: int) -> np.ndarray:
+        """(N,) bool: the world points whose projection lies within ``margin`` cells of
+        a cell seen."""
+        out = np.zeros(len(points), bool)
+        if not len(self.cells) or not len(points):
+            return out
+        ij = self.ij(points, cell_m)
+        for di in range(-margin, margin + 1):
+            for dj in range(-margin, margin + 1):
+                left = ~out
+                out[left] = np.isin((ij[left, 0] + di) * _KEY + ij[left, 1] + dj, self.cells,
+                                    assume_unique=False)
+        return out
+
+
+class Background:
+    """The background planes of a recording so far, world frame, each with where it was
+    seen."""
+
+    def __init__(self, cfg: ObstacleConfig, planes: list[Plane] = ()):
+        self.cfg = cfg
+        self.tracks = [PlaneTrack.new(p) for p in planes]
+
+    @property
+    def cell_m(self) -> float:
+        return 2 * self.cfg.voxel_m
+
+    @property
+    def planes(self) -> list[Plane]:
+        """The background planes."""
+        return [t.plane for t in self.tracks]
+
+    def band(self, range_m: np.ndarray) -> np.ndarray:
+        """(N,) inlier distance at these ranges (stereo noise grows with range^2)."""
+        return self.cfg.plane_distance_m + self.cfg.plane_distance_z2 * range_m ** 2
+
+    def behind(self, points_world: np.ndarray, camera_world: np.ndarray,
+               band: np.ndarray) -> np.ndarray:
+        """(N,) bool: points beyond a background plane as the camera at (3,)
+        ``camera_world`` sees it, by more than ``band`` (N,), where the plane was seen
+        (``plane_behind_margin_m`` around its cells)."""
+        out = np.zeros(len(points_world), bool)
+        margin = int(np.ceil(self.cfg.plane_behind_margin_m / self.cell_m))
+        for t in self.tracks:
+            if not len(t.cells):
+                continue
+            side = float(camera_world @ t.plane.normal + t.plane.offset)
+            if abs(side) < self.cfg.plane_merge_m:
+                continue  # the camera in the plane sees neither side
+            s = (points_world @ t.plane.normal + t.plane.offset) * np.sign(side)
+            cand = ~out & (s < -band)
+            if cand.any():
+                out[cand] = t.covers(points_world[cand], self.cell_m, margin)
+        return out
+
+    def explains(self, points_world: np.ndarray, camera_world: np.ndarray, band_m: float,
+                 behind: bool = True) -> np.ndarray:
+        """(N,) bool: world points within ``band_m`` of a background plane or, with
+        ``behind``, beyond one as seen from (3,) ``camera_world``, where it was seen."""
+        band = np.full(len(points_world), band_m)
+        on = np.zeros(len(points_world), bool)
+        for p in self.planes:
+            on |= p.distance(points_world) < band
+        if behind:
+            on |= self.behind(points_world, camera_world, band)
+        return on
+
+    def observe(self, frame: int, planes: list[tuple[Plane, np.ndarray]]) -> None:
+        """Add one frame's background planes with their inliers ((N, 3) world)."""
+        for p, pts in planes:
+            t = next((t for t in self.tracks if t.plane.same(p, self.cfg)), None)
+            if t is None:
+                t = PlaneTrack.new(p)
+                self.tracks.append(t)
+            t.add(pts, self.cell_m)
+            t.last_frame = frame

@@ -1,0 +1,115 @@
+"""The background: a hull plane taken from one frame's long strip, and depth behind a
+plane where it was seen."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import synthetic as S
+
+from orbitsight.map.background import Background, Plane
+from orbitsight.map.obstacle_map import ObstacleMap
+from orbitsight.map.obstacles import ObstacleConfig, residual_obstacles
+
+R = S.rays()
+CFG = ObstacleConfig()
+U, V = np.meshgrid(np.arange(S.W), np.arange(S.H))
+
+
+def _run(depth, known=(), cfg=CFG):
+    return residual_obstacles(depth, [], [], np.eye(4), S.K, S.DIST, [], [], known, cfg)
+
+
+def _xy(z):
+    """(H, W) x and y of each pixel's ray at depth z."""
+    return (U - S.K[0, 2]) / S.K[0, 0] * z, (V - S.K[1, 2]) / S.K[1, 1] * z
+
+
+def _patch(x0, x1, y0, y1, step=0.01, z=0.0):
+    """(N, 3) points of the rectangle [x0, x1] x [y0, y1] in the plane z."""
+    x, y = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    return np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], 1)
+
+
+def test_a_long_strip_of_hull_is_background_and_a_blanket_turned_on_its_diagonal_is_not():
+    # a textureless hull panel seen in one strip: 1.8 x 0.25 m, 0.45 m^2, under the
+    # area rule and narrow, but longer than any flat obstacle
+    strip = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0])
+    x, y = _xy(2.0)
+    strip[(np.abs(x) > 0.9) | (np.abs(y) > 0.125)] = np.inf
+    depth, _ = S.depth_frame(strip)
+    old = _run(depth, cfg=replace(CFG, plane_long_m=np.inf))
+    assert old.planes == [] and len(old.obstacles) == 1
+    res = _run(depth)
+    assert len(res.planes) == 1 and res.obstacles == []
+    # the largest blanket, 0.8 m a side, turned 45 degrees: its longest extent is its
+    # diagonal, still short of plane_long_m
+    plate = S.plane_hits(R, [0, 0, -1], [0, 0, 1.5])
+    x, y = _xy(1.5)
+    a = 0.4 * np.sqrt(2)
+    plate[(np.abs(x + y) > a) | (np.abs(x - y) > a)] = np.inf
+    depth, _ = S.depth_frame(plate)
+    res = _run(depth)
+    assert res.planes == [] and len(res.obstacles) == 1
+    # the blanket and a small plate in its plane 55 cm away spread 1.4 m together, but
+    # no part of them is long
+    pair = S.plane_hits(R, [0, 0, -1], [0, 0, 1.5])
+    sheet = (x > -0.8) & (x < 0.0) & (np.abs(y) < 0.4)
+    pair[~(sheet | ((x > 0.55) & (x < 0.8) & (np.abs(y) < 0.15)))] = np.inf
+    depth, _ = S.depth_frame(pair)
+    assert _run(depth, cfg=replace(CFG, plane_gap_m=1.0)).planes != []  # one part: long
+    res = _run(depth)
+    assert res.planes == [] and len(res.obstacles) == 2
+
+
+def test_depth_behind_a_background_plane_is_background_only_where_the_plane_was_seen():
+    wall = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0])
+    x, _ = _xy(2.0)
+    first = wall.copy()
+    first[x > 0.3] = np.inf  # the first frame sees the panel's left part only
+    depth, _ = S.depth_frame(first)
+    bg = Background(CFG)
+    res = _run(depth, bg)
+    assert len(res.planes) == 1
+    bg.observe(0, res.plane_points)
+    # the next frame sees the whole panel, with stereo's error putting two patches
+    # 10 cm behind it: one where the panel was seen, one beyond what was seen of it
+    later = wall.copy()
+    seen, unseen = (np.abs(V - 60) < 12) & (np.abs(U - 40) < 12), \
+        (np.abs(V - 60) < 12) & (np.abs(U - 140) < 12)
+    later[seen | unseen] += 0.1
+    depth, _ = S.depth_frame(later)
+    res = _run(depth, bg)
+    (ob,) = res.obstacles
+    assert (ob.mask & unseen).sum() > 0.9 * unseen[::2, ::2].sum()
+    assert not (ob.mask & seen).any() and res.background[seen].any()
+    off = _run(depth, bg, replace(CFG, plane_behind=False))
+    assert len(off.obstacles) == 2
+    # in front of the plane is never the background's
+    front = wall.copy()
+    front[seen] -= 0.1
+    depth, _ = S.depth_frame(front)
+    (ob,) = _run(depth, bg).obstacles
+    assert (ob.mask & seen).sum() > 0.9 * seen[::2, ::2].sum()
+
+
+def test_the_map_drops_points_the_background_explains_later():
+    # two obstacles: one on a hull panel (and 5 cm behind it), one 30 cm in front
+    hull = Plane(np.array([0.0, 0.0, 1.0]), 0.0)
+    bg = Background(CFG, [])
+    bg.observe(0, [(hull, _patch(-1, 1, -1, 1, 0.03))])
+    camera = np.array([0.0, 0.0, 2.0])
+    on = np.vstack([_patch(0, 0.1, 0, 0.1, z=0.0), _patch(0, 0.1, 0, 0.1, z=-0.05)])
+    ahead = _patch(0.5, 0.6, 0.5, 0.6, z=0.3)
+    m = ObstacleMap()
+    from orbitsight.map.obstacles import ObstacleObservation
+
+    mask = np.zeros((2, 2), bool)
+    m.update(0, [ObstacleObservation(on, mask, "residual"),
+                 ObstacleObservation(ahead, mask, "residual")])
+    n_ahead = len(m.entries[1].points)
+    dropped = m.drop(lambda p: bg.explains(p, camera, CFG.plane_distance_m))
+    assert dropped > 0 and len(m.entries) == 1 and len(m.entries[0].points) == n_ahead
+    # seen from the far side, the points in front are the behind ones
+    assert bg.explains(ahead, np.array([0.0, 0.0, -2.0]), CFG.plane_distance_m).all()
