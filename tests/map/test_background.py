@@ -113,3 +113,20 @@ def test_the_map_drops_points_the_background_explains_later():
     assert dropped > 0 and len(m.entries) == 1 and len(m.entries[0].points) == n_ahead
     # seen from the far side, the points in front are the behind ones
     assert bg.explains(ahead, np.array([0.0, 0.0, -2.0]), CFG.plane_distance_m).all()
+
+
+def test_the_builder_drops_an_obstacle_that_a_later_frame_shows_to_be_hull():
+    from orbitsight.map.builder import MapBuilder, MapConfig
+
+    # two frames see only a 0.4 m patch of a panel (an obstacle: too small for hull),
+    # the third the whole panel, a background plane: the patch was the panel's
+    panel = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0])
+    x, y = _xy(2.0)
+    patch = panel.copy()
+    patch[(np.abs(x) > 0.2) | (np.abs(y) > 0.2)] = np.inf
+    builder = MapBuilder(S.K, S.DIST, MapConfig(voxel_map=False))
+    for f in (0, 1):
+        builder.update(f, np.eye(4), S.depth_frame(patch)[0], [], [], [])
+    assert len(builder.scene().obstacles) == 1 and builder.planes == []
+    builder.update(2, np.eye(4), S.depth_frame(panel)[0], [], [], [])
+    assert len(builder.planes) == 1 and builder.scene().obstacles == []
