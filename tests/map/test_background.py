@@ -72,7 +72,7 @@ def test_depth_behind_a_background_plane_is_background_only_where_the_plane_was_
     bg = Background(CFG)
     res = _run(depth, bg)
     assert len(res.planes) == 1
-    bg.observe(0, res.plane_points)
+    bg.observe(res.plane_points)
     # the next frame sees the whole panel, with stereo's error putting two patches
     # 10 cm behind it: one where the panel was seen, one beyond what was seen of it
     later = wall.copy()
@@ -98,7 +98,7 @@ def test_the_map_drops_points_the_background_explains_later():
     # two obstacles: one on a hull panel (and 5 cm behind it), one 30 cm in front
     hull = Plane(np.array([0.0, 0.0, 1.0]), 0.0)
     bg = Background(CFG, [])
-    bg.observe(0, [(hull, _patch(-1, 1, -1, 1, 0.03))])
+    bg.observe([(hull, _patch(-1, 1, -1, 1, 0.03))])
     camera = np.array([0.0, 0.0, 2.0])
     on = np.vstack([_patch(0, 0.1, 0, 0.1, z=0.0), _patch(0, 0.1, 0, 0.1, z=-0.05)])
     ahead = _patch(0.5, 0.6, 0.5, 0.6, z=0.3)

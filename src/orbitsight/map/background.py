@@ -152,7 +152,6 @@ class PlaneTrack:
     """(2, 3) orthonormal directions in the plane, the grid's axes."""
     cells: np.ndarray
     """(K,) sorted int64 keys of the cells seen."""
-    last_frame: int = -1
 
     @classmethod
     def new(cls, plane: Plane) -> PlaneTrack:
@@ -182,8 +181,7 @@ class PlaneTrack:
         for di in range(-margin, margin + 1):
             for dj in range(-margin, margin + 1):
                 left = ~out
-                out[left] = np.isin((ij[left, 0] + di) * _KEY + ij[left, 1] + dj, self.cells,
-                                    assume_unique=False)
+                out[left] = np.isin((ij[left, 0] + di) * _KEY + ij[left, 1] + dj, self.cells)
         return out
 
 
@@ -239,7 +237,7 @@ class Background:
             on |= self.behind(points_world, camera_world, band)
         return on
 
-    def observe(self, frame: int, planes: list[tuple[Plane, np.ndarray]]) -> None:
+    def observe(self, planes: list[tuple[Plane, np.ndarray]]) -> None:
         """Add one frame's background planes with their inliers ((N, 3) world)."""
         for p, pts in planes:
             t = next((t for t in self.tracks if t.plane.same(p, self.cfg)), None)
@@ -247,4 +245,3 @@ class Background:
                 t = PlaneTrack.new(p)
                 self.tracks.append(t)
             t.add(pts, self.cell_m)
-            t.last_frame = frame

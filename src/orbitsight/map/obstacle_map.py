@@ -19,6 +19,7 @@ convex hull (Qhull), world frame.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -249,7 +250,7 @@ class ObstacleMap:
             removed += self._remove(e, gone)
         return removed
 
-    def drop(self, explained) -> int:
+    def drop(self, explained: Callable[[np.ndarray], np.ndarray]) -> int:
         """Drop the kept points that ``explained`` ((N, 3) world -> (N,) bool) marks,
         as the background does once it is known (``Background.explains``); returns how
         many.  Obstacles left without points leave the map."""
