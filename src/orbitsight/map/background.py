@@ -40,6 +40,12 @@ class Plane:
                 and abs(self.offset - np.sign(c) * other.offset) < cfg.plane_merge_m)
 
 
+def plane_band(range_m, cfg: ObstacleConfig):
+    """A background plane's inlier distance at camera range ``range_m`` (scalar or
+    array), metres: stereo noise grows with the square of the range."""
+    return cfg.plane_distance_m + cfg.plane_distance_z2 * np.asarray(range_m) ** 2
+
+
 def extents(points: np.ndarray) -> tuple[float, float]:
     """A flat point set's (N, 3) extents along its two principal directions, 5th to 95th
     percentile: (smaller, larger)."""
@@ -106,7 +112,7 @@ def find_planes(points: np.ndarray, range_m: float,
     pcd = pcd.voxel_down_sample(cfg.voxel_m * 2)
     cell_m2 = (cfg.voxel_m * 2) ** 2
     min_inliers = min(cfg.plane_min_area_m2, cfg.plane_wide_area_m2) / cell_m2
-    thr = cfg.plane_distance_m + cfg.plane_distance_z2 * range_m ** 2
+    thr = float(plane_band(range_m, cfg))
     planes = []
     for _ in range(cfg.max_planes):
         if len(pcd.points) < 3:
@@ -201,10 +207,6 @@ class Background:
     def planes(self) -> list[Plane]:
         """The background planes."""
         return [t.plane for t in self.tracks]
-
-    def band(self, range_m: np.ndarray) -> np.ndarray:
-        """(N,) inlier distance at these ranges (stereo noise grows with range^2)."""
-        return self.cfg.plane_distance_m + self.cfg.plane_distance_z2 * range_m ** 2
 
     def behind(self, points_world: np.ndarray, camera_world: np.ndarray,
                band: np.ndarray) -> np.ndarray:

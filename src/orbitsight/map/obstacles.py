@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
-from orbitsight.map.background import Background, Plane, find_planes, merge_planes
+from orbitsight.map.background import Background, Plane, find_planes, merge_planes, plane_band
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
 from orbitsight.structures import DepthFrame, Detection
@@ -401,7 +401,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     known = (known_planes if isinstance(known_planes, Background)
              else Background(cfg, list(known_planes)))
     planes = known.planes
-    thr = known.band(P_cam[:, 2])
+    thr = plane_band(P_cam[:, 2], cfg)
     on_plane = [p.distance(P_world) < thr for p in planes]
     bg = np.logical_or.reduce(on_plane, axis=0) if on_plane else np.zeros(len(P_world), bool)
     if cfg.plane_behind:
@@ -428,7 +428,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         # full-resolution pixels of targets and background, for the min-cut's extension
         bv, bu = np.nonzero(valid & ~raw_targets)
         pw = transform_points(T_world_cam, depth.points_cam[bv, bu].astype(np.float64))
-        tz = cfg.plane_distance_m + cfg.plane_distance_z2 * depth.depth[bv, bu] ** 2
+        tz = plane_band(depth.depth[bv, bu], cfg)
         on = np.zeros(len(pw), bool)
         for p in planes:
             on |= p.distance(pw) < tz
