@@ -112,6 +112,22 @@ def test_a_dish_with_little_depth_is_placed_from_its_rim(tilt, back, keep):
         assert est.extra["unmeasured"] == ("F",)
 
 
+@pytest.mark.parametrize("tilt, keep_depth", [(20.0, 0.06), (40.0, 0.4)])
+def test_the_depth_tells_a_dish_s_face_from_its_back_where_the_scores_do_not(tilt, keep_depth):
+    # seen from the front with no keypoint: the face is the flat base of a cone, and
+    # the dish turned 180 degrees about its rim fits the points on it as well
+    T = _pose(tilt)
+    blind = FitConfig(rim=RimConfig(view_decisive_m=float("inf")))
+    skip = _fit(T, (), keep_depth=keep_depth, cfg=blind)
+    assert isinstance(skip, Skip) and "two boresights fit about as well" in skip.reason, skip
+    assert "nor does the depth" in skip.reason
+    est = _fit(T, (), keep_depth=keep_depth)
+    assert not isinstance(est, Skip), est
+    assert est.extra["rim_view_margin_m"] > RimConfig().view_decisive_m
+    rot, trans = _errors(est, T)
+    assert rot < 2.0 and trans < 0.02, (rot, trans)
+
+
 def test_without_the_rim_fit_such_a_dish_is_skipped_for_want_of_depth():
     cfg = FitConfig(rim=RimConfig(classes=()))
     est = _fit(_pose(35.0), ("feed_tip",), cfg=cfg)

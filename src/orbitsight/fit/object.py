@@ -528,7 +528,8 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
     if rays.any():
         ray[rays] = np.asarray(lifted.rays, np.float64)[rays]
         ray[rays] /= np.linalg.norm(ray[rays], axis=1, keepdims=True)
-    placed = place_rim(tpl.name, rim, pts, obs, valid, ray, rays, cfg.rim, lod=cfg.joint.lod)
+    placed = place_rim(tpl.name, rim, pts, obs, valid, ray, rays, cfg.rim, lod=cfg.joint.lod,
+                       view=view)
     if isinstance(placed, str):
         return Skip(f"{few}, and the rim fit: {placed}", index)
     T = np.eye(4)
@@ -542,7 +543,8 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
         return Skip(f"{few}, and the rim fit {why}", index)
     return _estimate(tpl, det, best, T_world_cam, index, n, False, rim=True,
                      rays_used=int(rays.sum()), unmeasured=placed.unmeasured,
-                     rim_margin_m=placed.margin, rim_coverage=rim.coverage)
+                     rim_margin_m=placed.margin, rim_view_margin_m=placed.view_margin,
+                     rim_coverage=rim.coverage)
 
 
 def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,

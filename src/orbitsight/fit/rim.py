@@ -17,7 +17,10 @@ So the dish is measured from its outline (docs/fitting.md section 11):
    four placements, each scaled (D) to the depth there is (the refined points and
    the keypoints with depth), its boom length F from the feed keypoint, and scored on
    that depth and on the keypoints seen in 2-D (the feed on the boresight's side,
-   the mount behind).  The best must beat the others by a margin.
+   the mount behind).  The best must beat the others by a margin, or, where it does
+   not, the depth decides between those within it: the one whose surface, rendered,
+   lies nearest the depth the camera measures (a dish turned 180 degrees about its
+   rim fits its points as well, but not what the camera sees).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from orbitsight.fit.bar import along_line
 from orbitsight.fit.fastsdf import parametric_sdf
 from orbitsight.fit.plate import occluders, on_border
 from orbitsight.fit.size import keypoint_basis
+from orbitsight.fit.visibility import view_shares
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,16 @@ class RimConfig:
     ``alternative_deg`` from it by this much, metres."""
     alternative_deg: float = 10.0
     """Boresights closer than this are the same placement."""
+    view_decisive_m: float = 0.002
+    """Where the scores do not decide (``decisive_m``) and the frame's depth is given,
+    the placements within ``decisive_m`` of the best are rendered against the depth
+    (``fit.visibility.view_shares``, its ``gap``), and the one whose surface lies
+    nearest the depth is taken if it beats every other more than ``alternative_deg``
+    from it by this much, metres.  The score cannot tell a dish's face from its back:
+    the face is the flat base of a cone, and a point on it is on the surface either
+    way, but a dish turned about its rim puts its apex, 0.15 D deep, where the camera
+    sees the face (f1294302's dish, scores 6-9 mm both ways).  Measured on every 4th
+    frame of the 32 map runs with a dish (docs/fitting.md section 11)."""
     max_points: int = 400
     """Refined points the scores use, at most (every k-th)."""
 
@@ -113,7 +127,11 @@ class RimPlacement(NamedTuple):
     score: float
     """The placement's score (``place_rim``), metres."""
     margin: float
-    """The next other boresight's score minus this one's (inf when there is none)."""
+    """The next other boresight's score minus this one's (inf when there is none;
+    negative when the view chose a placement the score did not)."""
+    view_margin: float = float("nan")
+    """When the view decided (``RimConfig.view_decisive_m``): the next other boresight's
+    gap to the depth minus this one's, metres; NaN when the scores decided."""
 
 
 def ellipse_conic(box) -> np.ndarray:
@@ -275,13 +293,14 @@ def _ray_gap(rays: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.linalg.norm(X - np.sum(X * rays, axis=1)[:, None] * rays, axis=1)
 
 
-def place_rim(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.ndarray,
-              kp_valid: np.ndarray, kp_rays: np.ndarray, kp_seen: np.ndarray,
-              cfg: RimConfig = RimConfig(), lod: int = 1) -> RimPlacement | str:
-    """The dish on its rim: the best of the boresights ``rim`` allows, scaled to the
-    (N, 3) camera-frame refined ``points`` and the keypoints with depth (``kp_cam``
-    (k, 3), ``kp_valid`` (k,)), scored on those and on the keypoints seen in 2-D only
-    (``kp_rays`` (k, 3) unit rays, ``kp_seen`` (k,)); or why it cannot be placed."""
+def rim_candidates(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.ndarray,
+                   kp_valid: np.ndarray, kp_rays: np.ndarray, kp_seen: np.ndarray,
+                   cfg: RimConfig = RimConfig(), lod: int = 1) -> list[tuple]:
+    """Every boresight ``rim`` allows (each circle's normal, towards the camera and
+    away), scaled to the (N, 3) camera-frame refined ``points`` and the keypoints with
+    depth (``kp_cam`` (k, 3), ``kp_valid`` (k,)), and scored on those and on the
+    keypoints seen in 2-D only (``kp_rays`` (k, 3) unit rays, ``kp_seen`` (k,)): a list
+    of (score, boresight (3,), (R, t, params, F measured)), best first."""
     tpl = get_template(class_name)
     names = list(tpl.param_names)
     sdf = parametric_sdf(class_name, lod)
@@ -336,18 +355,74 @@ def place_rim(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.ndarray,
             fine = np.linspace(D0 - step, D0 + step, 9)
             best = min((at(D, b, R, c1) for D in fine), key=lambda r: r[0])
             results.append((best[0], b, best[1]))
+    results.sort(key=lambda r: r[0])
+    return results
+
+
+def _apart(b1: np.ndarray, b2: np.ndarray, cfg: RimConfig) -> bool:
+    return bool(np.degrees(np.arccos(np.clip(b1 @ b2, -1, 1))) > cfg.alternative_deg)
+
+
+def _by_view(class_name: str, tied: list[tuple], view, cfg: RimConfig,
+             lod: int) -> tuple[tuple, float] | str:
+    """Of the ``tied`` ``rim_candidates``, the one whose camera-facing surface lies
+    nearest the frame's depth (``view``: depth, K, dist), and its margin; or why none."""
+    lo, hi = get_template(class_name).param_ranges["D"]
+    gaps = []
+    for r in tied:
+        R, t, p, _ = r[2]
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        q = {"D": float(np.clip(p["D"], lo, hi)), "F": p["F"]}
+        gaps.append(view_shares(class_name, q, T, *view, lod=lod).gap)
+    order = [i for i in np.argsort(gaps) if np.isfinite(gaps[i])]
+    if not order:
+        return "none of them is seen where there is depth"
+    best = tied[order[0]]
+    rest = [gaps[i] for i in order[1:] if _apart(tied[i][1], best[1], cfg)]
+    margin = min(rest) - gaps[order[0]] if rest else float("inf")
+    if margin < cfg.view_decisive_m:
+        return (f"nor does the depth (gaps {1000 * gaps[order[0]]:.1f} and "
+                f"{1000 * min(rest):.1f} mm, decisive {1000 * cfg.view_decisive_m:.1f} mm)")
+    return best, margin
+
+
+def place_rim(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.ndarray,
+              kp_valid: np.ndarray, kp_rays: np.ndarray, kp_seen: np.ndarray,
+              cfg: RimConfig = RimConfig(), lod: int = 1, view=None) -> RimPlacement | str:
+    """The dish on its rim: the best of ``rim_candidates`` (same arguments), which must
+    beat every other boresight by ``RimConfig.decisive_m``, or, where it does not and
+    ``view`` (the frame's depth (H, W), K, dist) is given, the one of those within that
+    margin that lies nearest the depth (``RimConfig.view_decisive_m``); or why it cannot
+    be placed."""
+    tpl = get_template(class_name)
+    (d_lo, d_hi) = tpl.param_ranges["D"]
+    tol = cfg.size_tolerance
+    results = rim_candidates(class_name, rim, points, kp_cam, kp_valid, kp_rays, kp_seen,
+                             cfg, lod)
     if not results:
         return "no placement on the rim"
-    results.sort(key=lambda r: r[0])
-    cost, b, (R, t, p, measured) = results[0]
-    others = [c for c, bo, _ in results[1:]
-              if np.degrees(np.arccos(np.clip(bo @ b, -1, 1))) > cfg.alternative_deg]
+    cost, b, _ = results[0]
+    others = [c for c, bo, _ in results[1:] if _apart(bo, b, cfg)]
     margin = min(others) - cost if others else float("inf")
+    chosen, view_margin = results[0], float("nan")
     if margin < cfg.decisive_m:
-        return (f"two boresights fit about as well (scores {1000 * cost:.1f} and "
-                f"{1000 * min(others):.1f} mm, decisive {1000 * cfg.decisive_m:.1f} mm)")
+        why = (f"two boresights fit about as well (scores {1000 * cost:.1f} and "
+               f"{1000 * min(others):.1f} mm, decisive {1000 * cfg.decisive_m:.1f} mm)")
+        if view is None:
+            return why
+        tied = [results[0]] + [r for r in results[1:]
+                               if _apart(r[1], b, cfg) and r[0] - cost < cfg.decisive_m]
+        picked = _by_view(class_name, tied, view, cfg, lod)
+        if isinstance(picked, str):
+            return f"{why}, {picked}"
+        chosen, view_margin = picked
+        cost, b, _ = chosen
+        others = [c for c, bo, _ in results if _apart(bo, b, cfg)]
+        margin = min(others) - cost if others else float("inf")
+    R, t, p, measured = chosen[2]
     D = p["D"]
     if D < d_lo * (1 - tol) + 1e-9 or D > d_hi * (1 + tol) - 1e-9:
         return f"the rim makes D {D:.2f} m, out of its range [{d_lo}, {d_hi}]"
     p = {"D": float(np.clip(D, d_lo, d_hi)), "F": p["F"]}
-    return RimPlacement(R, t, p, () if measured else ("F",), cost, margin)
+    return RimPlacement(R, t, p, () if measured else ("F",), cost, margin, view_margin)

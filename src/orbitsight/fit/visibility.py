@@ -75,17 +75,21 @@ class ViewShares(NamedTuple):
     """The depth lies on the model's surface, within the margin."""
     hidden: float
     """Something nearer hides the model there (another part of the model included)."""
+    gap: float
+    """The mean distance along the view, capped at ``gap_cap_m``, between the depth and
+    the model's surface over the same samples, metres: a render-and-compare score."""
 
 
 def view_shares(class_name: str, params: dict[str, float], T_cam_obj: np.ndarray,
                 depth: np.ndarray, K: np.ndarray, dist: np.ndarray, lod: int = 1,
                 samples: int = 2000, margin_m: float = 0.03,
-                margin_z2: float = 0.01) -> ViewShares:
+                margin_z2: float = 0.01, gap_cap_m: float = 0.03) -> ViewShares:
     """Compare the model's camera-facing surface with the frame's depth: its surface
     samples that face the camera are projected into the image, and those on a pixel
     with depth are in front of that depth by more than ``margin_m`` + ``margin_z2``·z²
     (the camera sees past them; z the model's depth, metres: stereo noise grows with
-    z²), within it (confirmed), or behind it (hidden).  ``depth``: (H, W) z of the
+    z²), within it (confirmed), or behind it (hidden), and how far from it they are
+    on the mean (``ViewShares.gap``).  ``depth``: (H, W) z of the
     frame, NaN or 0 where invalid; K, dist: the left camera.  Pixels without depth are
     no evidence either way."""
     tpl = get_template(class_name)
@@ -95,7 +99,7 @@ def view_shares(class_name: str, params: dict[str, float], T_cam_obj: np.ndarray
     p = p_obj @ R.T + t
     facing = (np.sum((n_obj @ R.T) * p, axis=1) < 0) & (p[:, 2] > 0.05)
     p = p[facing]
-    nan = ViewShares(float("nan"), float("nan"), float("nan"))
+    nan = ViewShares(float("nan"), float("nan"), float("nan"), float("nan"))
     if not len(p):
         return nan
     uv = np.rint(project(K, dist, p)).astype(np.int64)
@@ -111,4 +115,4 @@ def view_shares(class_name: str, params: dict[str, float], T_cam_obj: np.ndarray
     d = z_seen[has] - z
     m = margin_m + margin_z2 * z**2
     return ViewShares(float(np.mean(d > m)), float(np.mean(np.abs(d) <= m)),
-                      float(np.mean(d < -m)))
+                      float(np.mean(d < -m)), float(np.mean(np.minimum(np.abs(d), gap_cap_m))))
