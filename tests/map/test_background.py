@@ -72,7 +72,7 @@ def test_depth_behind_a_background_plane_is_background_only_where_the_plane_was_
     bg = Background(CFG)
     res = _run(depth, bg)
     assert len(res.planes) == 1
-    bg.observe(res.plane_points)
+    bg.observe(res.plane_points, res.plane_seen)
     # the next frame sees the whole panel, with stereo's error putting two patches
     # 10 cm behind it: one where the panel was seen, one beyond what was seen of it
     later = wall.copy()
@@ -98,8 +98,12 @@ def test_the_map_drops_points_the_background_explains_later():
     # two obstacles: one on a hull panel (and 5 cm behind it), one 30 cm in front
     hull = Plane(np.array([0.0, 0.0, 1.0]), 0.0)
     bg = Background(CFG, [])
-    bg.observe([(hull, _patch(-1, 1, -1, 1, 0.03))])
+    panel = _patch(-1, 1, -1, 1, 0.03)
+    bg.observe([(hull, panel)])
     camera = np.array([0.0, 0.0, 2.0])
+    assert not bg.explains(_patch(0, 0.1, 0, 0.1, z=-0.05), camera, CFG.plane_distance_m).any()
+    bg.observe([], bg.count(panel, camera, np.full(len(panel), CFG.plane_distance_m)))
+    assert bg.opaque(bg.tracks[0])  # depth seen on it, none beyond
     on = np.vstack([_patch(0, 0.1, 0, 0.1, z=0.0), _patch(0, 0.1, 0, 0.1, z=-0.05)])
     ahead = _patch(0.5, 0.6, 0.5, 0.6, z=0.3)
     m = ObstacleMap()
@@ -130,3 +134,28 @@ def test_the_builder_drops_an_obstacle_that_a_later_frame_shows_to_be_hull():
     assert len(builder.scene().obstacles) == 1 and builder.planes == []
     builder.update(2, np.eye(4), S.depth_frame(panel)[0], [], [], [])
     assert len(builder.planes) == 1 and builder.scene().obstacles == []
+
+
+def test_a_plane_the_camera_sees_through_explains_nothing_beyond_it():
+    # a hull panel at 2 m and, 30 cm in front of it, a flat sheet taken for a plane;
+    # through the gaps around the sheet the camera sees the hull beyond its plane
+    bg = Background(CFG, [])
+    hull, sheet = Plane(np.array([0.0, 0.0, 1.0]), 0.0), Plane(np.array([0.0, 0.0, 1.0]), -0.3)
+    camera = np.array([0.0, 0.0, 2.0])
+    strip = _patch(-0.6, 0.6, -0.1, 0.1, 0.02, z=0.3)
+    gaps = np.vstack([_patch(-0.6, 0.6, 0.1, 0.16, 0.02, z=0.0),
+                      _patch(-0.6, 0.6, -0.16, -0.1, 0.02, z=0.0)])
+    bg.observe([(hull, _patch(-1, 1, -1, 1, 0.03)), (sheet, strip)])
+    frame = np.vstack([strip, gaps])
+    seen = bg.count(frame, camera, np.full(len(frame), CFG.plane_distance_m))
+    (hull_on, hull_beyond), (sheet_on, sheet_beyond) = seen
+    assert hull_beyond == 0 and sheet_beyond == len(gaps) and sheet_on == len(strip)
+    bg.observe([], seen)
+    assert bg.opaque(bg.tracks[0]) and not bg.opaque(bg.tracks[1])
+    # debris under the sheet's edge, 15 cm in front of the hull: not the background's
+    debris = _patch(-0.1, 0.1, 0.08, 0.12, 0.01, z=0.15)
+    assert not bg.explains(debris, camera, CFG.plane_distance_m).any()
+    assert bg.explains(debris, camera, CFG.plane_distance_m, behind=False).sum() == 0
+    loose = Background(replace(CFG, plane_behind_max_share=10.0), [])  # the limit off
+    loose.tracks = bg.tracks
+    assert loose.explains(debris, camera, CFG.plane_distance_m).all()

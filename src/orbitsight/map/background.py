@@ -6,7 +6,9 @@ inliers cover more than any obstacle could (``large_enough``).  ``Background`` k
 them across frames with where each was seen (the cells of a grid on the plane that its
 inliers fell in), so that depth behind a background plane, where the plane was seen,
 is background too: a panel is opaque, and what lies beyond it is the panel's own
-stereo error.
+stereo error.  A plane beyond which the camera sees much (``opaque``) is not a panel
+but coplanar points of things in front of one, and what lies beyond it is not
+explained by it.
 """
 
 from __future__ import annotations
@@ -158,6 +160,10 @@ class PlaneTrack:
     """(2, 3) orthonormal directions in the plane, the grid's axes."""
     cells: np.ndarray
     """(K,) sorted int64 keys of the cells seen."""
+    on: int = 0
+    """Depth points seen on the plane where it was seen, over the frames so far ..."""
+    beyond: int = 0
+    """... and beyond it, as the camera saw them (``Background.count``)."""
 
     @classmethod
     def new(cls, plane: Plane) -> PlaneTrack:
@@ -209,22 +215,62 @@ class Background:
         return [t.plane for t in self.tracks]
 
     def behind(self, points_world: np.ndarray, camera_world: np.ndarray,
-               band: np.ndarray) -> np.ndarray:
+               band: np.ndarray, seen: list[tuple[int, int]] = ()) -> np.ndarray:
         """(N,) bool: points beyond a background plane as the camera at (3,)
         ``camera_world`` sees it, by more than ``band`` (N,), where the plane was seen
-        (``plane_behind_margin_m`` around its cells)."""
+        (``plane_behind_margin_m`` around its cells), if it is ``opaque`` (``seen``: this
+        frame's ``count``, not yet observed)."""
         out = np.zeros(len(points_world), bool)
-        margin = int(np.ceil(self.cfg.plane_behind_margin_m / self.cell_m))
-        for t in self.tracks:
-            if not len(t.cells):
+        seen = list(seen) + [(0, 0)] * (len(self.tracks) - len(seen))
+        for t, (on, beyond) in zip(self.tracks, seen, strict=True):
+            if not self.opaque(t, on, beyond):
                 continue
-            side = float(camera_world @ t.plane.normal + t.plane.offset)
-            if abs(side) < self.cfg.plane_merge_m:
-                continue  # the camera in the plane sees neither side
-            s = (points_world @ t.plane.normal + t.plane.offset) * np.sign(side)
+            s = self._side(t, points_world, camera_world)
+            if s is None:
+                continue
             cand = ~out & (s < -band)
             if cand.any():
-                out[cand] = t.covers(points_world[cand], self.cell_m, margin)
+                out[cand] = t.covers(points_world[cand], self.cell_m, self._margin)
+        return out
+
+    @property
+    def _margin(self) -> int:
+        return int(np.ceil(self.cfg.plane_behind_margin_m / self.cell_m))
+
+    def _side(self, t: PlaneTrack, points_world: np.ndarray,
+              camera_world: np.ndarray) -> np.ndarray | None:
+        """(N,) signed distance of the points to ``t``'s plane, positive on the camera's
+        side; None when the camera lies in the plane and sees neither side."""
+        if not len(t.cells):
+            return None
+        side = float(camera_world @ t.plane.normal + t.plane.offset)
+        if abs(side) < self.cfg.plane_merge_m:
+            return None
+        return (points_world @ t.plane.normal + t.plane.offset) * np.sign(side)
+
+    def opaque(self, t: PlaneTrack, on: int = 0, beyond: int = 0) -> bool:
+        """Whether what lies beyond ``t``'s plane is its own error: depth was seen on it,
+        and beyond it no more than ``plane_behind_max_share`` of that (over the frames
+        observed, and ``on`` and ``beyond`` more from ``count``)."""
+        on, beyond = t.on + on, t.beyond + beyond
+        return on > 0 and beyond <= self.cfg.plane_behind_max_share * on
+
+    def count(self, points_world: np.ndarray, camera_world: np.ndarray,
+              band: np.ndarray) -> list[tuple[int, int]]:
+        """Per plane (``planes`` order): how many of one frame's (N, 3) world depth points
+        lie within ``band`` (N,) of it and how many beyond it, where it was seen; for
+        ``observe``."""
+        out = []
+        for t in self.tracks:
+            s = self._side(t, points_world, camera_world)
+            if s is None:
+                out.append((0, 0))
+                continue
+            on, beyond = np.abs(s) < band, s < -band
+            near = on | beyond
+            cov = np.zeros(len(s), bool)
+            cov[near] = t.covers(points_world[near], self.cell_m, self._margin)
+            out.append((int(np.sum(on & cov)), int(np.sum(beyond & cov))))
         return out
 
     def explains(self, points_world: np.ndarray, camera_world: np.ndarray, band_m: float,
@@ -239,8 +285,13 @@ class Background:
             on |= self.behind(points_world, camera_world, band)
         return on
 
-    def observe(self, planes: list[tuple[Plane, np.ndarray]]) -> None:
-        """Add one frame's background planes with their inliers ((N, 3) world)."""
+    def observe(self, planes: list[tuple[Plane, np.ndarray]],
+                seen: list[tuple[int, int]] = ()) -> None:
+        """Add one frame's background planes with their inliers ((N, 3) world), and what
+        ``count`` found of the known ones in it."""
+        for t, (on, beyond) in zip(self.tracks, seen, strict=False):
+            t.on += on
+            t.beyond += beyond
         for p, pts in planes:
             t = next((t for t in self.tracks if t.plane.same(p, self.cfg)), None)
             if t is None:

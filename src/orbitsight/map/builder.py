@@ -103,7 +103,7 @@ class MapBuilder:
                  m.observations >= self.cfg.fusion.min_observations],
                 self.background, self.cfg.obstacles, detector_masks)
             ob_cfg = self.cfg.obstacles
-            self.background.observe(res.plane_points)
+            self.background.observe(res.plane_points, res.plane_seen)
             if self.background.planes:
                 # points the map kept before the background explained them (a plane
                 # found later, or seen since where they lie behind it) are the

@@ -100,6 +100,13 @@ class ObstacleConfig:
     hull, map obstacles of points 3-8 cm behind the hull's face)."""
     plane_behind_margin_m: float = 0.06
     """See ``plane_behind``."""
+    plane_behind_max_share: float = 0.25
+    """... but only beyond a plane that the camera does not see through: where it was
+    seen, the depth points beyond it (by more than its band) over the frames so far
+    are at most this share of those on it (``Background.opaque``).  A hull panel's own
+    stereo error puts 2-5 % beyond it (f1494502, f1594603, map92002); f1594603's plane
+    at z 0.2 m, points of things in front of the hull at that height, had 169 % (the
+    hull and two pieces of debris seen beyond it, which it had dropped from the map)."""
     voxel_m: float = 0.015
     """Voxel size of the downsampled residual cloud."""
     cluster_eps_m: float = 0.045
@@ -204,6 +211,9 @@ class ResidualFrame:
     """Map ids of known targets hidden in this frame."""
     plane_points: list[tuple[Plane, np.ndarray]] = field(default_factory=list)
     """Each of ``planes`` with its inliers in this frame, (N, 3) world (``Background``)."""
+    plane_seen: list[tuple[int, int]] = field(default_factory=list)
+    """Per plane of the background passed in, this frame's depth points on it and beyond
+    it where it was seen (``Background.count``, for ``Background.observe``)."""
 
 
 def explained_by_models(points_world: np.ndarray, models: list[MapObject],
@@ -404,8 +414,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     thr = plane_band(P_cam[:, 2], cfg)
     on_plane = [p.distance(P_world) < thr for p in planes]
     bg = np.logical_or.reduce(on_plane, axis=0) if on_plane else np.zeros(len(P_world), bool)
+    plane_seen = known.count(P_world, T_world_cam[:3, 3], thr) if cfg.plane_behind else []
     if cfg.plane_behind:
-        bg |= known.behind(P_world, T_world_cam[:3, 3], thr)
+        bg |= known.behind(P_world, T_world_cam[:3, 3], thr, plane_seen)
     rest = keep & ~bg
     z_med = float(np.median(P_cam[rest, 2])) if rest.any() else 1.0
     n_known = len(planes)
@@ -439,7 +450,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
                           blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg)
     return ResidualFrame(residual, background, planes, obstacles, sorted(hidden),
-                         plane_points)
+                         plane_points, plane_seen)
 
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
