@@ -149,7 +149,8 @@ def test_a_plane_the_camera_sees_through_explains_nothing_beyond_it():
     frame = np.vstack([strip, gaps])
     seen = bg.count(frame, camera, np.full(len(frame), CFG.plane_distance_m))
     (hull_on, hull_beyond), (sheet_on, sheet_beyond) = seen
-    assert hull_beyond == 0 and sheet_beyond == len(gaps) and sheet_on == len(strip)
+    assert hull_beyond == 0 and sheet_on > 0
+    assert sheet_beyond > CFG.plane_behind_max_share * sheet_on  # 60 % of it, every 4th
     bg.observe([], seen)
     assert bg.opaque(bg.tracks[0]) and not bg.opaque(bg.tracks[1])
     # debris under the sheet's edge, 15 cm in front of the hull: not the background's

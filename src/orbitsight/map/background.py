@@ -14,7 +14,7 @@ explained by it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -164,6 +164,8 @@ class PlaneTrack:
     """Depth points seen on the plane where it was seen, over the frames so far ..."""
     beyond: int = 0
     """... and beyond it, as the camera saw them (``Background.count``)."""
+    _near_key: tuple[int, int] | None = field(default=None, repr=False)
+    _near_cells: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def new(cls, plane: Plane) -> PlaneTrack:
@@ -186,15 +188,24 @@ class PlaneTrack:
     def covers(self, points: np.ndarray, cell_m: float, margin: int) -> np.ndarray:
         """(N,) bool: the world points whose projection lies within ``margin`` cells of
         a cell seen."""
-        out = np.zeros(len(points), bool)
         if not len(self.cells) or not len(points):
-            return out
+            return np.zeros(len(points), bool)
+        near = self._near(margin)
         ij = self.ij(points, cell_m)
-        for di in range(-margin, margin + 1):
-            for dj in range(-margin, margin + 1):
-                left = ~out
-                out[left] = np.isin((ij[left, 0] + di) * _KEY + ij[left, 1] + dj, self.cells)
-        return out
+        keys = ij[:, 0] * _KEY + ij[:, 1]
+        at = np.minimum(np.searchsorted(near, keys), len(near) - 1)
+        return near[at] == keys
+
+    def _near(self, margin: int) -> np.ndarray:
+        """Sorted keys of the cells within ``margin`` cells of a cell seen; kept until
+        the cells grow (they only grow: ``add``)."""
+        key = (margin, len(self.cells))
+        if self._near_key != key:
+            d = np.arange(-margin, margin + 1, dtype=np.int64)
+            shifts = (d[:, None] * _KEY + d[None, :]).ravel()
+            self._near_cells = np.unique(self.cells[:, None] + shifts[None, :])
+            self._near_key = key
+        return self._near_cells
 
 
 class Background:
@@ -204,6 +215,9 @@ class Background:
     def __init__(self, cfg: ObstacleConfig, planes: list[Plane] = ()):
         self.cfg = cfg
         self.tracks = [PlaneTrack.new(p) for p in planes]
+
+    count_stride = 4
+    """``count`` looks at every 4th point (its cost is the map step's, per frame)."""
 
     @property
     def cell_m(self) -> float:
@@ -259,7 +273,10 @@ class Background:
               band: np.ndarray) -> list[tuple[int, int]]:
         """Per plane (``planes`` order): how many of one frame's (N, 3) world depth points
         lie within ``band`` (N,) of it and how many beyond it, where it was seen; for
-        ``observe``."""
+        ``observe``.  Counted on every ``count_stride``-th point: only their ratio is
+        used."""
+        step = self.count_stride
+        points_world, band = points_world[::step], np.asarray(band)[::step]
         out = []
         for t in self.tracks:
             s = self._side(t, points_world, camera_world)
