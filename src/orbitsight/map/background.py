@@ -6,9 +6,8 @@ inliers cover more than any obstacle could (``large_enough``).  ``Background`` k
 them across frames with where each was seen (the cells of a grid on the plane that its
 inliers fell in), so that depth behind a background plane, where the plane was seen,
 is background too: a panel is opaque, and what lies beyond it is the panel's own
-stereo error.  A plane beyond which the camera sees much (``opaque``) is not a panel
-but coplanar points of things in front of one, and what lies beyond it is not
-explained by it.
+stereo error.  A plane beyond which the camera sees much (``opaque``) is no opaque
+panel, and what lies beyond it is not explained by it.
 """
 
 from __future__ import annotations
@@ -212,12 +211,12 @@ class Background:
     """The background planes of a recording so far, world frame, each with where it was
     seen."""
 
+    count_stride = 4
+    """``count`` looks at every 4th point (its cost is the map step's, per frame)."""
+
     def __init__(self, cfg: ObstacleConfig, planes: list[Plane] = ()):
         self.cfg = cfg
         self.tracks = [PlaneTrack.new(p) for p in planes]
-
-    count_stride = 4
-    """``count`` looks at every 4th point (its cost is the map step's, per frame)."""
 
     @property
     def cell_m(self) -> float:
