@@ -414,8 +414,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     thr = plane_band(P_cam[:, 2], cfg)
     on_plane = [p.distance(P_world) < thr for p in planes]
     bg = np.logical_or.reduce(on_plane, axis=0) if on_plane else np.zeros(len(P_world), bool)
-    plane_seen = known.count(P_world, T_world_cam[:3, 3], thr) if cfg.plane_behind else []
+    plane_seen = []
     if cfg.plane_behind:
+        plane_seen = known.count(P_world, T_world_cam[:3, 3], thr)
         bg |= known.behind(P_world, T_world_cam[:3, 3], thr, plane_seen)
     rest = keep & ~bg
     z_med = float(np.median(P_cam[rest, 2])) if rest.any() else 1.0
