@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import synthetic as S
 
+from orbitsight.camera import transform_points
 from orbitsight.map.background import Background, Plane
 from orbitsight.map.obstacle_map import ObstacleMap
 from orbitsight.map.obstacles import ObstacleConfig, residual_obstacles
@@ -160,3 +161,30 @@ def test_a_plane_the_camera_sees_through_explains_nothing_beyond_it():
     loose = Background(replace(CFG, plane_behind_max_share=10.0), [])  # the limit off
     loose.tracks = bg.tracks
     assert loose.explains(debris, camera, CFG.plane_distance_m).all()
+
+
+def test_a_plane_the_camera_sees_through_explains_nothing_on_it_either():
+    # three 2.2 x 0.15 m strips 1 m in front of a hull panel at 3 m, in one plane and
+    # together large enough for background (1 m^2); between them the camera sees the
+    # hull: their plane is no surface, and what lies on it is three obstacles
+    hull = S.plane_hits(R, [0, 0, -1], [0, 0, 3.0])
+    sheet = S.plane_hits(R, [0, 0, -1], [0, 0, 2.0])
+    x, y = _xy(2.0)
+    strips = (np.abs(x) < 1.1) & ((np.abs(y) < 0.075) | (np.abs(np.abs(y) - 0.3) < 0.075))
+    scene = np.where(strips, sheet, hull)
+    depth, _ = S.depth_frame(scene)
+    old = _run(depth, cfg=replace(CFG, plane_behind_max_share=np.inf))  # the limit off
+    assert len(old.planes) == 2 and old.obstacles == []
+    bg = Background(CFG)
+    res = _run(depth, bg)
+    assert len(res.planes) == 2 and len(res.obstacles) == 3
+    on, beyond = res.plane_seen[1]
+    assert beyond > CFG.plane_behind_max_share * on  # the hull, seen between the strips
+    assert all(np.abs(ob.points_world[:, 2] - 2.0).max() < 0.02 for ob in res.obstacles)
+    assert not (res.background & strips).any() and res.background[~strips].mean() > 0.2
+    # the background keeps it with its count: the next frame finds the strips again
+    bg.observe(res.plane_points, res.plane_seen)
+    assert bg.sees_through(bg.tracks[1]) and not bg.sees_through(bg.tracks[0])
+    assert len(_run(depth, bg).obstacles) == 3
+    strip_points = transform_points(np.eye(4), depth.points_cam[strips & np.isfinite(depth.depth)])
+    assert not bg.explains(strip_points, np.zeros(3), CFG.plane_distance_m).any()

@@ -6,8 +6,9 @@ inliers cover more than any obstacle could (``large_enough``).  ``Background`` k
 them across frames with where each was seen (the cells of a grid on the plane that its
 inliers fell in), so that depth behind a background plane, where the plane was seen,
 is background too: a panel is opaque, and what lies beyond it is the panel's own
-stereo error.  A plane beyond which the camera sees much (``opaque``) is no opaque
-panel, and what lies beyond it is not explained by it.
+stereo error.  A plane beyond which the camera sees much (``sees_through``) is no
+panel at all but points of several things that happen to line up, and it explains
+nothing, neither what lies on it nor what lies beyond it.
 """
 
 from __future__ import annotations
@@ -135,15 +136,6 @@ def find_planes(points: np.ndarray, range_m: float,
     return planes
 
 
-def merge_planes(known: list[Plane], new: list[Plane], cfg: ObstacleConfig) -> list[Plane]:
-    """``known`` plus the planes of ``new`` that are not already known."""
-    out = list(known)
-    for p in new:
-        if not any(q.same(p, cfg) for q in out):
-            out.append(p)
-    return out
-
-
 _KEY = np.int64(1) << 31
 
 
@@ -262,11 +254,18 @@ class Background:
         return (points_world @ t.plane.normal + t.plane.offset) * np.sign(side)
 
     def opaque(self, t: PlaneTrack, on: int = 0, beyond: int = 0) -> bool:
-        """Whether what lies beyond ``t``'s plane is its own error: depth was seen on it,
-        and beyond it no more than ``plane_behind_max_share`` of that (over the frames
-        observed, and ``on`` and ``beyond`` more from ``count``)."""
+        """Whether what lies beyond ``t``'s plane is its own error: depth was seen on it
+        (over the frames observed, and ``on`` more from ``count``), and the camera does
+        not see through it (``sees_through``)."""
+        return t.on + on > 0 and not self.sees_through(t, on, beyond)
+
+    def sees_through(self, t: PlaneTrack, on: int = 0, beyond: int = 0) -> bool:
+        """Whether the camera sees through ``t``'s plane where it was seen: beyond it more
+        than ``plane_behind_max_share`` of the depth points on it (over the frames
+        observed, and ``on`` and ``beyond`` more from ``count``).  Such a plane is no
+        surface and explains nothing; a plane never counted is taken for one."""
         on, beyond = t.on + on, t.beyond + beyond
-        return on > 0 and beyond <= self.cfg.plane_behind_max_share * on
+        return beyond > self.cfg.plane_behind_max_share * on
 
     def count(self, points_world: np.ndarray, camera_world: np.ndarray,
               band: np.ndarray) -> list[tuple[int, int]]:
@@ -291,26 +290,30 @@ class Background:
 
     def explains(self, points_world: np.ndarray, camera_world: np.ndarray, band_m: float,
                  behind: bool = True) -> np.ndarray:
-        """(N,) bool: world points within ``band_m`` of a background plane or, with
-        ``behind``, beyond one as seen from (3,) ``camera_world``, where it was seen."""
+        """(N,) bool: world points within ``band_m`` of a background plane the camera
+        does not see through or, with ``behind``, beyond one as seen from (3,)
+        ``camera_world``, where it was seen."""
         band = np.full(len(points_world), band_m)
         on = np.zeros(len(points_world), bool)
-        for p in self.planes:
-            on |= p.distance(points_world) < band
+        for t in self.tracks:
+            if not self.sees_through(t):
+                on |= t.plane.distance(points_world) < band
         if behind:
             on |= self.behind(points_world, camera_world, band)
         return on
 
     def observe(self, planes: list[tuple[Plane, np.ndarray]],
                 seen: list[tuple[int, int]] = ()) -> None:
-        """Add one frame's background planes with their inliers ((N, 3) world), and what
-        ``count`` found of the known ones in it."""
-        for t, (on, beyond) in zip(self.tracks, seen, strict=False):
-            t.on += on
-            t.beyond += beyond
+        """Add one frame's background planes with their inliers ((N, 3) world), then
+        what ``count`` found in it of each plane of ``planes`` (property) as it is after
+        they were added: the known ones, then those the frame added, in order (the
+        order of ``residual_obstacles``' ``plane_seen``)."""
         for p, pts in planes:
             t = next((t for t in self.tracks if t.plane.same(p, self.cfg)), None)
             if t is None:
                 t = PlaneTrack.new(p)
                 self.tracks.append(t)
             t.add(pts, self.cell_m)
+        for t, (on, beyond) in zip(self.tracks, seen, strict=False):
+            t.on += on
+            t.beyond += beyond

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
-from orbitsight.map.background import Background, Plane, find_planes, merge_planes, plane_band
+from orbitsight.map.background import Background, Plane, find_planes, plane_band
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
 from orbitsight.structures import DepthFrame, Detection
@@ -106,7 +106,10 @@ class ObstacleConfig:
     are at most this share of those on it (``Background.opaque``).  A hull panel's own
     stereo error puts 2-5 % beyond it (f1494502, f1594603, map92002); f1594603's plane
     at z 0.2 m, points of things in front of the hull at that height, had 169 % (the
-    hull and two pieces of debris seen beyond it, which it had dropped from the map)."""
+    hull and two pieces of debris seen beyond it, which it had dropped from the map).
+    A plane seen through more than this explains nothing on it either
+    (``Background.sees_through``): that plane had taken the debris, 4 cm from it, for
+    lying on it."""
     voxel_m: float = 0.015
     """Voxel size of the downsampled residual cloud."""
     cluster_eps_m: float = 0.045
@@ -205,15 +208,17 @@ class ResidualFrame:
     background: np.ndarray
     """(H, W) bool pixels explained by background planes."""
     planes: list[Plane]
-    """Background planes used in this frame (known and new), world."""
+    """Background planes of this frame (known and new), world; those the camera sees
+    through explained nothing (``Background.sees_through``)."""
     obstacles: list[ObstacleObservation]
     hidden: list[int]
     """Map ids of known targets hidden in this frame."""
     plane_points: list[tuple[Plane, np.ndarray]] = field(default_factory=list)
     """Each of ``planes`` with its inliers in this frame, (N, 3) world (``Background``)."""
     plane_seen: list[tuple[int, int]] = field(default_factory=list)
-    """Per plane of the background passed in, this frame's depth points on it and beyond
-    it where it was seen (``Background.count``, for ``Background.observe``)."""
+    """Per plane of ``planes``, this frame's depth points on it and beyond it where it
+    was seen (``Background.count``, for ``Background.observe``; a new plane: where its
+    inliers of this frame lie)."""
 
 
 def explained_by_models(points_world: np.ndarray, models: list[MapObject],
@@ -410,21 +415,33 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     # planes in what is left
     known = (known_planes if isinstance(known_planes, Background)
              else Background(cfg, list(known_planes)))
+    # a plane the camera sees through in this frame or before (points of several
+    # things that line up) explains nothing (``Background.sees_through``)
+    camera = T_world_cam[:3, 3]
     planes = known.planes
     thr = plane_band(P_cam[:, 2], cfg)
+    plane_seen = known.count(P_world, camera, thr)
+    surface = [not known.sees_through(t, *c) for t, c in zip(known.tracks, plane_seen,
+                                                               strict=True)]
     on_plane = [p.distance(P_world) < thr for p in planes]
-    bg = np.logical_or.reduce(on_plane, axis=0) if on_plane else np.zeros(len(P_world), bool)
-    plane_seen = []
+    bg = np.zeros(len(P_world), bool)
+    for on, s in zip(on_plane, surface, strict=True):
+        bg |= on & s
     if cfg.plane_behind:
-        plane_seen = known.count(P_world, T_world_cam[:3, 3], thr)
-        bg |= known.behind(P_world, T_world_cam[:3, 3], thr, plane_seen)
+        bg |= known.behind(P_world, camera, thr, plane_seen)
     rest = keep & ~bg
     z_med = float(np.median(P_cam[rest, 2])) if rest.any() else 1.0
-    n_known = len(planes)
-    planes = merge_planes(planes, [p for p, _ in find_planes(P_world[rest], z_med, cfg)], cfg)
-    for p in planes[n_known:]:
-        on_plane.append(p.distance(P_world) < thr)
-        bg |= on_plane[-1]
+    new = Background(cfg)
+    for p, inliers in find_planes(P_world[rest], z_med, cfg):
+        if not any(q.same(p, cfg) for q in planes + new.planes):
+            new.observe([(p, inliers)])
+    new_seen = new.count(P_world, camera, thr)
+    for t, c in zip(new.tracks, new_seen, strict=True):
+        planes.append(t.plane)
+        on_plane.append(t.plane.distance(P_world) < thr)
+        surface.append(not new.sees_through(t, *c))
+        bg |= on_plane[-1] & surface[-1]
+    plane_seen += new_seen
     plane_points = [(p, P_world[on & keep]) for p, on in zip(planes, on_plane, strict=True)]
     background = np.zeros((h, w), bool)
     background[vs[bg], us[bg]] = True
@@ -442,8 +459,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         pw = transform_points(T_world_cam, depth.points_cam[bv, bu].astype(np.float64))
         tz = plane_band(depth.depth[bv, bu], cfg)
         on = np.zeros(len(pw), bool)
-        for p in planes:
-            on |= p.distance(pw) < tz
+        for p, s in zip(planes, surface, strict=True):
+            if s:
+                on |= p.distance(pw) < tz
         out = raw_targets.copy()
         out[bv[on], bu[on]] = True
         return out
