@@ -176,6 +176,30 @@ def test_touching_obstacles_are_reported_as_one_and_apart_ones_are_not():
     assert len(om.obstacles()) == 2
 
 
+
+def test_an_obstacle_whose_kept_points_fall_apart_is_reported_as_its_parts():
+    # two boxes 10 cm apart, seen together in every frame; in one frame stereo's scatter
+    # bridges them, so their observations join one map obstacle, but the bridge is no
+    # kept voxel (min_support) and the two are reported apart
+    a = _box_points((0.3, 0.2, 0.1), S.pose([0, 0, 1.5]))
+    b = _box_points((0.12, 0.08, 0.04), S.pose([0.31, 0, 1.5]))
+    bridge = np.c_[np.linspace(0.15, 0.25, 40), np.zeros(40), np.full(40, 1.5)]
+    speck = _box_points((0.01, 0.01, 0.01), S.pose([-0.25, 0, 1.5]), n=50)  # 10 cm off a
+    om = ObstacleMap()
+    n = ObstacleMapConfig().min_support
+    for f in range(n):
+        om.update(f, [_obs(np.vstack([a, b, speck] + ([bridge] if f == 0 else [])))])
+    assert len(om.entries) == 1
+    big, small = om.obstacles()
+    assert np.allclose(np.sort(big.size), [0.1, 0.2, 0.3], atol=0.02)
+    assert np.allclose(np.sort(small.size), [0.04, 0.08, 0.12], atol=0.02)
+    assert big.id == om.entries[0].id and small.id != big.id
+    assert big.observations == small.observations == n
+    # the same ids on every call; the speck, too small for an obstacle, is in neither
+    assert [o.id for o in om.obstacles()] == [big.id, small.id]
+    assert all(np.linalg.norm(o.points - [-0.25, 0, 1.5], axis=1).min() > 0.08
+               for o in (big, small))
+
 def test_voxels_fewer_frames_saw_than_min_support_are_not_output():
     T = S.pose([0, 0, 1.5])
     blip = _box_points((0.04, 0.04, 0.04), S.pose([0.14, 0, 1.5]), n=300)  # on a's side

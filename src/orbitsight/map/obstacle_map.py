@@ -12,8 +12,10 @@ an obstacle seen to have moved since its reference view (ICP) moves its points w
 voxels fewer than ``min_support`` stereo frames saw are dropped (stereo's errors move
 with the viewpoint), points within a margin of a map target's surface are dropped (a
 target is never reported as an obstacle), obstacles that touch (points within
-``merge_m``) are reported as one, then each obstacle gets its oriented box (PCA) and
-convex hull (Qhull), world frame.
+``merge_m``) are reported as one, and one whose points left fall apart (parts more than
+``merge_m`` apart: stereo scatter, seen in too few frames to be kept, had joined two
+obstacles) as its parts of at least ``min_points``; then each obstacle gets its
+oriented box (PCA) and convex hull (Qhull), world frame.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ class ObstacleMapConfig:
     moving obstacle's newest points, which no earlier frame saw there, stay (map92003d's
     rotating tool went from 89 to 58 % of its surface covered when they had to wait)."""
     min_points: int = 20
-    """Obstacles with fewer points (after removing target surfaces) are dropped."""
+    """Obstacles, and parts of one, with fewer points (after removing target surfaces)
+    are dropped."""
     touch_points: int = 3
     """At output, map obstacles with at least this many points within ``merge_m`` of
     each other are one obstacle: pieces of one object that no single frame saw
@@ -213,6 +216,7 @@ class ObstacleMap:
         self.cfg = cfg
         self.entries: list[_Entry] = []
         self._ids = ids if ids is not None else itertools.count(1)
+        self._part_ids: dict[tuple[int, int], int] = {}
 
     def _hits(self, points: np.ndarray) -> list[_Entry]:
         """The map obstacles that (N, 3) observed points are on (``merge_fraction``)."""
@@ -328,7 +332,10 @@ class ObstacleMap:
 
     def obstacles(self, targets: list[MapObject] = ()) -> list[MapObstacle]:
         """The map's obstacles, without points on the ``targets``' surfaces; touching
-        ones are reported as one (under the smallest id; the map's entries stay apart)."""
+        ones are reported as one (under the smallest id; the map's entries stay apart),
+        and one whose points fall apart as its parts (the largest under its id, the
+        others under new ids, the same on every call), each with the frames of the
+        whole."""
         kept = []
         for e in self.entries:
             if len(e.frames) < self.cfg.min_observations:
@@ -344,16 +351,27 @@ class ObstacleMap:
             pts = np.vstack([kept[i][1] for i in group])
             if len(group) > 1:
                 pts = voxel_downsample(pts, self.cfg.voxel_m, self.cfg.max_points)
-            if len(pts) < self.cfg.min_points:
-                continue
             frames = set().union(*(e.frames for e in entries))
-            T, size = oriented_box(pts)
-            hv, hf = convex_hull(pts)
-            out.append(MapObstacle(id=min(e.id for e in entries), points=pts, T_world_box=T,
-                                   size=size, hull_vertices=hv, hull_faces=hf,
-                                   observations=len(frames), first_frame=min(frames),
-                                   last_frame=max(frames)))
+            first = min(e.id for e in entries)
+            for k, part in enumerate(_parts(pts, self.cfg.merge_m)):
+                if len(part) < self.cfg.min_points:
+                    break  # the parts come largest first
+                q = pts[part]
+                T, size = oriented_box(q)
+                hv, hf = convex_hull(q)
+                out.append(MapObstacle(id=first if k == 0 else self._part_id(first, k),
+                                       points=q, T_world_box=T, size=size, hull_vertices=hv,
+                                       hull_faces=hf, observations=len(frames),
+                                       first_frame=min(frames), last_frame=max(frames)))
         return out
+
+    def _part_id(self, first: int, k: int) -> int:
+        """The map id of the ``k``-th part (k >= 1) of the obstacle with id ``first``:
+        a new id from the map's sequence, the same on every call."""
+        key = (first, k)
+        if key not in self._part_ids:
+            self._part_ids[key] = next(self._ids)
+        return self._part_ids[key]
 
 
 def _overlap(points: np.ndarray, obs: np.ndarray, dist_m: float) -> float:
@@ -388,6 +406,19 @@ def _rigid_motion(anchor: np.ndarray, obs: np.ndarray, frames: int,
     if after < cfg.follow_fraction or after - before < cfg.follow_gain:
         return None
     return invert_transform(np.asarray(T))
+
+
+def _parts(points: np.ndarray, dist_m: float) -> list[np.ndarray]:
+    """Index arrays of the parts of (N, 3) ``points`` that lie more than ``dist_m`` apart
+    (single linkage), largest first."""
+    tree = cKDTree(points)
+    pairs = tree.query_pairs(dist_m, output_type="ndarray")
+    n = len(points)
+    _, label = connected_components(
+        coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+        directed=False)
+    parts = [np.flatnonzero(label == c) for c in np.unique(label)]
+    return sorted(parts, key=len, reverse=True)
 
 
 def _touching(kept: list, dist_m: float, min_pairs: int) -> list[list[int]]:
