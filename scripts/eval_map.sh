@@ -118,11 +118,17 @@
 #   f1694702  seed 94702, 60 frames
 #   f1694703  seed 94703, 60 frames, one moving object
 # SET=fresh17: three more, fixed at the twenty-fourth session's start, after fresh16's
-# run and before any of these was generated, to be run once on a later session's
-# final code (blocks map-f1794NNN); develop nothing on them:
+# run and before any of these was generated, and run once at that session's end on its
+# final code (blocks map-f1794NNN); from then on they are no longer held out:
 #   f1794801  seed 94801, 60 frames, one moving object
 #   f1794802  seed 94802, 60 frames
 #   f1794803  seed 94803, 60 frames, one moving object
+# SET=fresh18: three more, fixed at the twenty-fourth session's end, after fresh17's
+# run and before any of these was generated, to be run once on a later session's
+# final code (blocks map-f1894NNN); develop nothing on them:
+#   f1894901  seed 94901, 60 frames, one moving object
+#   f1894902  seed 94902, 60 frames
+#   f1894903  seed 94903, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -166,10 +172,12 @@ elif [ "$SET" = fresh16 ]; then
   RUNS=$'f1694701 94701 60 1\nf1694702 94702 60 0\nf1694703 94703 60 1'
 elif [ "$SET" = fresh17 ]; then
   RUNS=$'f1794801 94801 60 1\nf1794802 94802 60 0\nf1794803 94803 60 1'
+elif [ "$SET" = fresh18 ]; then
+  RUNS=$'f1894901 94901 60 1\nf1894902 94902 60 0\nf1894903 94903 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16 or fresh17, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17 or fresh18, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
