@@ -108,8 +108,8 @@ class ObstacleConfig:
     at z 0.2 m, points of things in front of the hull at that height, had 169 % (the
     hull and two pieces of debris seen beyond it, which it had dropped from the map).
     A plane seen through more than this explains nothing on it either
-    (``Background.sees_through``): that plane had taken the debris, 4 cm from it, for
-    lying on it."""
+    (``Background.sees_through``): that plane had taken the debris, within its band,
+    for lying on it."""
     voxel_m: float = 0.015
     """Voxel size of the downsampled residual cloud."""
     cluster_eps_m: float = 0.045
