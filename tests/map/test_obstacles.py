@@ -368,3 +368,30 @@ def test_an_obstacle_touching_a_target_the_fit_skipped_is_not_followed():
         # once the target is placed, its model explains its fringe: B is followed too
         placed = [S.estimate("fuel_tank", S.pose(BALL_C), detection=0)]
         assert builder._followable([ob], depth, np.eye(4), [idx == 1], placed) == [ob]
+
+
+def test_an_obstacle_against_a_placed_target_far_from_its_model_is_not_its_fringe():
+    # a box's face 0.8 m away (a confident detection) and a plate lying from the box's
+    # side outwards, 2 cm behind the face: it touches the box in the image and in 3-D,
+    # so without a model it is taken for the box's fringe (a tool beside a panel,
+    # f1394403); the box's placed model stands 0.16 m from it (median)
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    x, y = (u - S.K[0, 2]) / S.K[0, 0], (v - S.K[1, 2]) / S.K[1, 1]  # per unit depth
+    face = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
+    face[(np.abs(0.8 * x + 0.1) > 0.15) | (np.abs(0.8 * y) > 0.1)] = np.inf
+    plate = S.plane_hits(R, [0, 0, -1], [0, 0, 0.82])
+    plate[(0.82 * x < 0.05) | (0.82 * x > 0.35) | (np.abs(0.82 * y) > 0.04)] = np.inf
+    depth, idx = _frame(face, plate)
+    box, flat = idx == 1, idx == 2
+    assert _run(depth, masks=[box], scores=[1.0]).obstacles == []
+    placed = S.estimate("oru_box", S.pose([-0.1, 0.0, 0.875]), {"L": 0.3, "W": 0.2, "H": 0.15})
+
+    def run(cfg=CFG):
+        return residual_obstacles(depth, [box], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
+                                  cfg, estimates=[placed]).obstacles
+
+    (ob,) = run()
+    clear = flat & ~cv2.dilate(box.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (ob.mask & clear).sum() > 0.9 * clear.sum() and not (ob.mask & box).any()
+    # a fringe may lie as far from the model as fringe_model_m
+    assert run(replace(CFG, fringe_model_m=0.25)) == []

@@ -101,7 +101,7 @@ class MapBuilder:
                 layer, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and
                  m.observations >= self.cfg.fusion.min_observations],
-                self.background, self.cfg.obstacles, detector_masks)
+                self.background, self.cfg.obstacles, detector_masks, estimates)
             ob_cfg = self.cfg.obstacles
             self.background.observe(res.plane_points, res.plane_seen)
             if self.background.planes:

@@ -37,7 +37,7 @@ from orbitsight.catalog import get_template
 from orbitsight.map.background import Background, Plane, find_planes, plane_band
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
-from orbitsight.structures import DepthFrame, Detection
+from orbitsight.structures import DepthFrame, Detection, ObjectEstimate
 
 
 @dataclass(frozen=True)
@@ -175,6 +175,18 @@ class ObstacleConfig:
     ``make eval-map`` runs the true fringes came within 2.2 cm plus that band; a tool
     passing 5-10 cm from a handrail, touching it only in the image, was dropped as
     the handrail's fringe until this test."""
+    fringe_model_m: float = 0.1
+    """... and, when the frame placed a model from the detection, must lie near that
+    model: the median distance of its points from the model's surface at most this (a
+    fringe is the target's own surface or stereo's spill off it, which a model that is
+    somewhat off still passes close to).  Measured with ``scripts/fringe_drops.py`` over
+    every second frame of eight stereo runs (f1194203, f1294301, f1294302, f1394403,
+    f1494503, f1694703, fr93203, map92003d): of the 87 clusters dropped as a placed
+    target's fringe, the 73 on a true obstacle (half their points or more within 2 cm
+    of it: tools and brackets lying against a panel, a box or a tank) lay 0.125-0.79 m
+    from the model; of the 14 others, 10 lay 0.007-0.055 m from it and 4 (points of
+    neither a target nor an obstacle) 0.11-0.84 m.  A degraded mask that bleeds onto an
+    obstacle lying against a target gives the 3-D contact test the obstacle's own depth."""
     hidden_fraction: float = 0.6
     """... at this fraction of its projected surface samples that have depth."""
     hidden_samples: int = 300
@@ -372,7 +384,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                        hidden_candidates: list[MapObject] = (),
                        known_planes: Background | list[Plane] = (),
                        cfg: ObstacleConfig = ObstacleConfig(),
-                       detector_masks: list[np.ndarray] | None = None) -> ResidualFrame:
+                       detector_masks: list[np.ndarray] | None = None,
+                       estimates: list[ObjectEstimate] = ()) -> ResidualFrame:
     """The residual layer of one frame and its obstacle clusters.
 
     depth: the frame's DepthFrame (left camera); target_masks: (H, W) bool refined
@@ -382,7 +395,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     test); known_planes: the background so far (``Background``, or a list of planes
     found in earlier frames);
     detector_masks: the detections' masks before the min-cut, in the same order
-    (``ObstacleConfig.own_cut_parts``).
+    (``ObstacleConfig.own_cut_parts``); estimates: the models placed from this frame's
+    detections (``ObjectEstimate.detection`` indexes the masks), whose fringes lie near
+    them (``ObstacleConfig.fringe_model_m``).
     """
     h, w = depth.depth.shape
     if len(target_masks) != len(target_scores):
@@ -466,14 +481,17 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         out[bv[on], bu[on]] = True
         return out
 
+    placed = {e.detection: e for e in estimates if 0 <= e.detection < len(target_masks)}
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
-                          blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg)
+                          blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg,
+                          placed)
     return ResidualFrame(residual, background, planes, obstacles, sorted(hidden),
                          plane_points, plane_seen)
 
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
-              depth: DepthFrame, fx: float, cfg: ObstacleConfig) -> int | None:
+              depth: DepthFrame, fx: float, cfg: ObstacleConfig,
+              placed: dict[int, ObjectEstimate]) -> int | None:
     """Index of the confident detection this cluster is a fringe of, if any.
 
     A fringe touches the detection's mask in the image (directly, or through
@@ -482,7 +500,9 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     within the target's depth span where they touch, and it touches the target's
     points in 3-D: stereo's spill past a silhouette, or a mask that fell short.  An
     occluder in front, something behind, or something beside the target in the image
-    only is not a fringe."""
+    only is not a fringe; nor is a cluster that lies far from the model placed from the
+    detection in this frame (``placed``: detection index -> estimate;
+    ``ObstacleConfig.fringe_model_m``)."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
@@ -527,17 +547,19 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             r = around & m & finite
         if not r.any():
             r = m & finite
+        P = depth.points_cam[win]
+        own = P[cl & finite]
+        if k in placed and len(own) and not _near_model(placed[k], own, cfg.fringe_model_m):
+            continue  # the target's placed model stands far from it: something else
         if not r.any():
             return k
         z_lo, z_hi = np.percentile(z[r], [10, 90])
         if not z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
             continue
         # the 3-D contact, with the target's points near the cluster in the image
-        P = depth.points_cam[win]
         if around is None:
             around = _dilate(cl, 4 * cfg.touch_px)
         tgt = around & m & finite
-        own = P[cl & finite]
         if not tgt.any() or not len(own):
             return k
         if touches_in_3d(P[tgt], own, z_cluster, fx, cfg):
@@ -545,8 +567,16 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     return None
 
 
+def _near_model(estimate: ObjectEstimate, points_cam: np.ndarray, dist_m: float) -> bool:
+    """Whether the median distance of (N, 3) camera points from the surface of the model
+    ``estimate`` placed (lod 2) is at most ``dist_m``."""
+    model = _model(estimate.class_name, tuple(sorted(estimate.params.items())))
+    p_obj = transform_points(invert_transform(estimate.T_cam_obj), points_cam.astype(np.float64))
+    return float(np.median(np.abs(model.sdf(p_obj)))) <= dist_m
+
+
 def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, target_scores,
-              hidden, T_world_cam, K, cfg) -> list[ObstacleObservation]:
+              hidden, T_world_cam, K, cfg, placed) -> list[ObstacleObservation]:
     import open3d as o3d
 
     h, w = depth.depth.shape
@@ -579,7 +609,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
         partial = any((lm & mask).any() for lm in low)
         if not hides and not partial and _fringe_of(
                 mask, z_cl, int(sel.sum()) * cfg.stride_px ** 2, target_masks, confident,
-                depth, float(K[0, 0]), cfg) is not None:
+                depth, float(K[0, 0]), cfg, placed) is not None:
             continue
         sign = "hidden" if hides else "partial" if partial else "residual"
         pts = P_world[sel]
@@ -594,11 +624,13 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
         out.append(ObstacleObservation(pts, mask, sign, hides))
     if not pieces or not out:
         return out
-    return _join_pieces(out, pieces, depth, target_masks, confident, float(K[0, 0]), cfg)
+    return _join_pieces(out, pieces, depth, target_masks, confident, float(K[0, 0]), cfg,
+                        placed)
 
 
 def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
-                 confident, fx: float, cfg: ObstacleConfig) -> list[ObstacleObservation]:
+                 confident, fx: float, cfg: ObstacleConfig,
+                 placed: dict[int, ObjectEstimate]) -> list[ObstacleObservation]:
     """Each small cluster (``pieces``: points, mask, median depth, pixels) joins the
     obstacle cluster it shares a nearer target with: the target touches both in the
     image (within the dilation band that keeps clusters off it) and lies in front of
@@ -628,7 +660,7 @@ def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, targ
                    and front_z(near_obs[i] & m) <= z_obs[i] - cfg.occlusion_margin_m]
             if hit:
                 if _fringe_of(mask, z_p, n_px, target_masks, confident, depth, fx,
-                              cfg) is not None:
+                              cfg, placed) is not None:
                     break  # a piece of a target itself
                 i = hit[0]
                 o = out[i]
