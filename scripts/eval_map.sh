@@ -124,11 +124,18 @@
 #   f1794802  seed 94802, 60 frames
 #   f1794803  seed 94803, 60 frames, one moving object
 # SET=fresh18: three more, fixed at the twenty-fourth session's end, after fresh17's
-# run and before any of these was generated, to be run once on a later session's
-# final code (blocks map-f1894NNN); develop nothing on them:
+# run and before any of these was generated, and run once in the twenty-fifth session
+# on its code after its fringe change (commit d87c159; blocks map-f1894NNN); from then
+# on they are no longer held out:
 #   f1894901  seed 94901, 60 frames, one moving object
 #   f1894902  seed 94902, 60 frames
 #   f1894903  seed 94903, 60 frames, one moving object
+# SET=fresh19: three more, fixed in the twenty-fifth session, after fresh18's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f1995NNN); develop nothing on them:
+#   f1995001  seed 95001, 60 frames, one moving object
+#   f1995002  seed 95002, 60 frames
+#   f1995003  seed 95003, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -174,10 +181,12 @@ elif [ "$SET" = fresh17 ]; then
   RUNS=$'f1794801 94801 60 1\nf1794802 94802 60 0\nf1794803 94803 60 1'
 elif [ "$SET" = fresh18 ]; then
   RUNS=$'f1894901 94901 60 1\nf1894902 94902 60 0\nf1894903 94903 60 1'
+elif [ "$SET" = fresh19 ]; then
+  RUNS=$'f1995001 95001 60 1\nf1995002 95002 60 0\nf1995003 95003 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17 or fresh18, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18 or fresh19, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
