@@ -7,7 +7,8 @@ cluster that ``orbitsight.map.obstacles`` drops as a confident detection's fring
 printed with what it truly is (the share of its points within 2 cm of a true obstacle's
 surface and of a true target's, at the frame's ground-truth poses) and, when the frame
 placed a model from that detection, the median distance of its points from the model's
-surface (lod 2).  Ground truth is used only to score.  The per-frame fringe test is
+surface (lod 2), how many keypoints that fit used and which parameters it left
+unmeasured.  Ground truth is used only to score.  The per-frame fringe test is
 private, so the script wraps it; it changes nothing the pipeline decides.
 
     .venv/bin/python scripts/fringe_drops.py out/f13/eval-map/f1394403 [--step 2] \
@@ -74,8 +75,8 @@ def main() -> None:
     obstacles._fringe_of = recording_fringe_of
     stride = cfg.map.obstacles.stride_px
     print("| frame | detection | class | points | on an obstacle | on a target | placed model "
-          "(median distance, m) |")
-    print("| ---: | ---: | --- | ---: | ---: | ---: | ---: |")
+          "(median distance, m) | keypoints used | unmeasured |")
+    print("| ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- |")
     try:
         for f in rec.frames[::args.step]:
             drops.clear()
@@ -102,8 +103,10 @@ def main() -> None:
                     continue
                 P = transform_points(T, P_cam)
                 e = placed.get(k)
-                dist = "–"
+                dist, used, unmeasured = "–", "–", "–"
                 if e is not None:
+                    used = e.extra.get("keypoints_used", "–")
+                    unmeasured = ", ".join(e.extra.get("unmeasured", ())) or "–"
                     model = obstacles._model(e.class_name, tuple(sorted(e.params.items())))
                     sdf = model.sdf(transform_points(invert_transform(e.T_cam_obj), P_cam))
                     dist = f"{np.median(np.abs(sdf)):.3f}"
@@ -111,7 +114,8 @@ def main() -> None:
                        else f"category {res.detections[k]['category_id']}")
                 print(f"| {f} | {k} | {cls} | {len(P)} | "
                       f"{100 * _share_within(obs_tree, P, args.within_m):.0f} % | "
-                      f"{100 * _share_within(tgt_tree, P, args.within_m):.0f} % | {dist} |",
+                      f"{100 * _share_within(tgt_tree, P, args.within_m):.0f} % | {dist} | "
+                      f"{used} | {unmeasured} |",
                       flush=True)
     finally:
         obstacles._fringe_of = fringe_of

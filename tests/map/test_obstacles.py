@@ -395,3 +395,28 @@ def test_an_obstacle_against_a_placed_target_far_from_its_model_is_not_its_fring
     assert (ob.mask & clear).sum() > 0.9 * clear.sum() and not (ob.mask & box).any()
     # a fringe may lie as far from the model as fringe_model_m
     assert run(replace(CFG, fringe_model_m=0.25)) == []
+
+
+def test_the_rest_of_a_target_whose_size_was_fitted_short_is_its_fringe():
+    # a solar panel's face 1.2 m away, 0.65 m across in y, of which the refined mask holds
+    # 0.4 m; the model placed from it has W 0.4 (short): the rest of the face lies
+    # 0.125 m (median) from it, past fringe_model_m, but on the model grown to the
+    # catalog's largest W (a grapple fixture's shaft fitted short, f1794803)
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    x, y = (u - S.K[0, 2]) / S.K[0, 0], (v - S.K[1, 2]) / S.K[1, 1]  # per unit depth
+    face = S.plane_hits(R, [0, 0, -1], [0, 0, 1.2])
+    face[(1.2 * x < -0.45) | (1.2 * x > 0.15) | (1.2 * y < -0.2) | (1.2 * y > 0.45)] = np.inf
+    depth, idx = _frame(face)
+    panel = (idx == 1) & (1.2 * y <= 0.2)
+    rest = (idx == 1) & ~panel
+    placed = S.estimate("solar_panel", S.pose([-0.15, 0.0, 1.215], (np.pi, 0.0, 0.0)),
+                        {"L": 0.6, "W": 0.4, "T": 0.03})
+
+    def run(cfg=CFG, estimates=(placed,)):
+        return residual_obstacles(depth, [panel], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
+                                  cfg, estimates=list(estimates)).obstacles
+
+    assert run(estimates=()) == []  # no model: a fringe by the image and 3-D tests
+    (ob,) = run(replace(CFG, fringe_grown_m=0.0))  # the placed model alone keeps it apart
+    assert (ob.mask & rest).sum() > 0.75 * rest.sum() and not (ob.mask & panel).any()
+    assert run() == []  # the model grown in W passes through it

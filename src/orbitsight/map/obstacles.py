@@ -187,6 +187,17 @@ class ObstacleConfig:
     from the model; of the 14 others, 10 lay 0.007-0.055 m from it and 4 (points of
     neither a target nor an obstacle) 0.11-0.84 m.  A degraded mask that bleeds onto an
     obstacle lying against a target gives the 3-D contact test the obstacle's own depth."""
+    fringe_grown_m: float = 0.02
+    """... or lie on the model grown in one size: the median distance of its points from
+    the placed model with one parameter at its catalog maximum at most this.  A size fitted
+    short (a grapple fixture's shaft whose top the refined mask cut off, placed at S 0.15
+    against 0.29) leaves the rest of the target beyond the model's end, 0.10-0.14 m from
+    it (f1794803, eighteenth held-out set: its fixture became a map obstacle); the grown
+    model passes through it.  Over every second frame of f1594601, f1494503, f1794803,
+    f1394403, map92003d, f1294301 and f1494502 (``scripts/fringe_drops.py``,
+    twenty-sixth session) such fringes lay 0.007-0.009 m from the grown model, the 158
+    clusters on true obstacles that the rule before ``fringe_model_m`` dropped 0.053 m or
+    more (a grown size can still reach an obstacle in line with a target's end)."""
     hidden_fraction: float = 0.6
     """... at this fraction of its projected surface samples that have depth."""
     hidden_samples: int = 300
@@ -397,7 +408,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     detector_masks: the detections' masks before the min-cut, in the same order
     (``ObstacleConfig.own_cut_parts``); estimates: the models placed from this frame's
     detections (``ObjectEstimate.detection`` indexes the masks), whose fringes lie near
-    them (``ObstacleConfig.fringe_model_m``).
+    them or near them grown in one size (``ObstacleConfig.fringe_model_m``,
+    ``fringe_grown_m``).
     """
     h, w = depth.depth.shape
     if len(target_masks) != len(target_scores):
@@ -501,8 +513,8 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     points in 3-D: stereo's spill past a silhouette, or a mask that fell short.  An
     occluder in front, something behind, or something beside the target in the image
     only is not a fringe; nor is a cluster that lies far from the model placed from the
-    detection in this frame (``placed``: detection index -> estimate;
-    ``ObstacleConfig.fringe_model_m``)."""
+    detection in this frame and from that model grown in any one size (``placed``:
+    detection index -> estimate; ``ObstacleConfig.fringe_model_m``, ``fringe_grown_m``)."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
@@ -549,7 +561,8 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             r = m & finite
         P = depth.points_cam[win]
         own = P[cl & finite]
-        if k in placed and len(own) and not _near_model(placed[k], own, cfg.fringe_model_m):
+        if k in placed and len(own) and not _near_model(placed[k], own, cfg.fringe_model_m,
+                                                        cfg.fringe_grown_m):
             continue  # the target's placed model stands far from it: something else
         if not r.any():
             return k
@@ -567,12 +580,22 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     return None
 
 
-def _near_model(estimate: ObjectEstimate, points_cam: np.ndarray, dist_m: float) -> bool:
+def _near_model(estimate: ObjectEstimate, points_cam: np.ndarray, dist_m: float,
+                grown_m: float = 0.0) -> bool:
     """Whether the median distance of (N, 3) camera points from the surface of the model
-    ``estimate`` placed (lod 2) is at most ``dist_m``."""
-    model = _model(estimate.class_name, tuple(sorted(estimate.params.items())))
+    ``estimate`` placed (lod 2) is at most ``dist_m``, or from that model with one of its
+    parameters at the catalog maximum at most ``grown_m`` (a size fitted short)."""
     p_obj = transform_points(invert_transform(estimate.T_cam_obj), points_cam.astype(np.float64))
-    return float(np.median(np.abs(model.sdf(p_obj)))) <= dist_m
+
+    def median_distance(params: dict[str, float]) -> float:
+        model = _model(estimate.class_name, tuple(sorted(params.items())))
+        return float(np.median(np.abs(model.sdf(p_obj))))
+
+    if median_distance(estimate.params) <= dist_m:
+        return True
+    ranges = get_template(estimate.class_name).param_ranges
+    return any(median_distance({**estimate.params, name: ranges[name][1]}) <= grown_m
+               for name in estimate.params if estimate.params[name] < ranges[name][1])
 
 
 def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, target_scores,
