@@ -131,11 +131,18 @@
 #   f1894902  seed 94902, 60 frames
 #   f1894903  seed 94903, 60 frames, one moving object
 # SET=fresh19: three more, fixed in the twenty-fifth session, after fresh18's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f1995NNN); develop nothing on them:
+# before any of these was generated, and run once in the twenty-sixth session on its
+# code after its fringe change (commit ab2c5b8; blocks map-f1995NNN); from then on they
+# are no longer held out:
 #   f1995001  seed 95001, 60 frames, one moving object
 #   f1995002  seed 95002, 60 frames
 #   f1995003  seed 95003, 60 frames, one moving object
+# SET=fresh20: three more, fixed in the twenty-sixth session, after fresh19's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f2095NNN); develop nothing on them:
+#   f2095101  seed 95101, 60 frames, one moving object
+#   f2095102  seed 95102, 60 frames
+#   f2095103  seed 95103, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -183,10 +190,12 @@ elif [ "$SET" = fresh18 ]; then
   RUNS=$'f1894901 94901 60 1\nf1894902 94902 60 0\nf1894903 94903 60 1'
 elif [ "$SET" = fresh19 ]; then
   RUNS=$'f1995001 95001 60 1\nf1995002 95002 60 0\nf1995003 95003 60 1'
+elif [ "$SET" = fresh20 ]; then
+  RUNS=$'f2095101 95101 60 1\nf2095102 95102 60 0\nf2095103 95103 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18 or fresh19, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19 or fresh20, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
