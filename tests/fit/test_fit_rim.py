@@ -230,3 +230,32 @@ def test_points_on_the_boom_alone_are_no_sign_of_the_feed(fitted_f, feed_seen, g
     # points pass for the feed
     on_axis = replace(cfg, part_evidence=tuple(e[:5] + (0.0,) for e in cfg.part_evidence))
     assert "F" not in _unevidenced(tpl, best, pts, [], on_axis, {}).get("unmeasured", ())
+
+
+@pytest.mark.parametrize(("fitted_s", "knob_seen", "guessed"), [
+    (0.29, True, False),  # the knob seen where the fit puts it
+    (0.29, False, True),  # the shaft alone: no sign of where it ends
+    (0.15, True, True),  # a shaft fitted short (f1794803): its own points at the fitted knob
+])
+def test_a_grapple_fixture_names_s_unmeasured_when_nothing_saw_its_knob(fitted_s, knob_seen,
+                                                                       guessed):
+    from types import SimpleNamespace
+
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.object import _unevidenced
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 2 * np.pi, 400)
+    shaft = np.column_stack([0.025 * np.cos(a), 0.025 * np.sin(a),
+                             rng.uniform(0.02, 0.31, 400)])
+    ball = rng.normal(size=(400, 3))
+    knob = 0.035 * ball / np.linalg.norm(ball, axis=1, keepdims=True) + [0.0, 0.0, 0.31]
+    pts_obj = np.vstack([shaft, knob]) if knob_seen else shaft
+    T = _pose(35.0)
+    pts = pts_obj @ T[:3, :3].T + T[:3, 3]
+    best = SimpleNamespace(T_cam_obj=T, params={"B": 0.3, "S": fitted_s})
+    extra = _unevidenced(get_template("grapple_fixture"), best, pts, [], FitConfig(), {})
+    assert ("S" in extra.get("unmeasured", ())) == guessed, extra
+    # the knob keypoint fitted measures S whatever the points
+    used = _unevidenced(get_template("grapple_fixture"), best, pts, ["knob"], FitConfig(), {})
+    assert "S" not in used.get("unmeasured", ())

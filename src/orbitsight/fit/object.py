@@ -226,7 +226,8 @@ class FitConfig:
     too little depth on them (``cloud_min_depth_share``) and the frame's depth and
     camera are given: the antenna dish, whose face stereo barely sees."""
     part_evidence: tuple[tuple[str, str, str, float, int, float], ...] = (
-        ("antenna_dish", "F", "feed_tip", 0.06, 10, 0.025),)
+        ("antenna_dish", "F", "feed_tip", 0.06, 10, 0.025),
+        ("grapple_fixture", "S", "knob", 0.06, 10, 0.03))
     """(class, parameter, keypoint, radius m, fewest points, off-axis m): a keypoint or
     cloud fit measures the parameter only where the keypoint was fitted or that many
     refined points lie within the radius of where the fit puts it and farther than the
@@ -237,7 +238,11 @@ class FitConfig:
     (1.5 cm) and the feed's (4 cm): a boom fitted short has its own points about the
     fitted tip, which are no sign of the feed (f1294302d frames 9 and 15: F 0.43 and
     0.41 against 0.557, 31 and 40 points within 6 cm of the tip, none off the axis;
-    twentieth session, docs/fitting.md section 11)."""
+    twentieth session, docs/fitting.md section 11).  A grapple fixture's shaft length S
+    likewise needs its knob (the knob's 3.5 cm radius against the shaft's 2.5 cm): with
+    the knob hidden, S was off by more than 10 % in 39 % of stereo fits and 17 % of
+    RGB-D ones, against 11 % and 2 % with it seen (``scripts/param_by_keypoint.py``
+    over 74 map runs, twenty-sixth session; docs/map.md)."""
     part_border_px: int = 10
     """... and a fit that puts the keypoint within this of the image border, or outside
     the image, measured only the part in view (over the 82 map runs, dish fits with F
