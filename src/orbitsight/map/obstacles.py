@@ -561,22 +561,22 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             r = m & finite
         P = depth.points_cam[win]
         own = P[cl & finite]
+        if r.any():
+            z_lo, z_hi = np.percentile(z[r], [10, 90])
+            if not z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
+                continue
+            # the 3-D contact, with the target's points near the cluster in the image
+            if around is None:
+                around = _dilate(cl, 4 * cfg.touch_px)
+            tgt = around & m & finite
+            if tgt.any() and len(own) and not touches_in_3d(P[tgt], own, z_cluster, fx, cfg):
+                continue
+        # a fringe by the image and 3-D tests; the model placed from the detection, if
+        # any, is tested last (its signed distances cost the most)
         if k in placed and len(own) and not _near_model(placed[k], own, cfg.fringe_model_m,
                                                         cfg.fringe_grown_m):
             continue  # the target's placed model stands far from it: something else
-        if not r.any():
-            return k
-        z_lo, z_hi = np.percentile(z[r], [10, 90])
-        if not z_lo - cfg.occlusion_margin_m <= z_cluster <= z_hi + cfg.fringe_behind_m:
-            continue
-        # the 3-D contact, with the target's points near the cluster in the image
-        if around is None:
-            around = _dilate(cl, 4 * cfg.touch_px)
-        tgt = around & m & finite
-        if not tgt.any() or not len(own):
-            return k
-        if touches_in_3d(P[tgt], own, z_cluster, fx, cfg):
-            return k
+        return k
     return None
 
 
