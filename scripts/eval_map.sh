@@ -138,11 +138,18 @@
 #   f1995002  seed 95002, 60 frames
 #   f1995003  seed 95003, 60 frames, one moving object
 # SET=fresh20: three more, fixed in the twenty-sixth session, after fresh19's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f2095NNN); develop nothing on them:
+# before any of these was generated, and run once at the twenty-seventh session's start
+# on the twenty-sixth's final code (commit 7552ef7; blocks map-f2095NNN); from then on
+# they are no longer held out:
 #   f2095101  seed 95101, 60 frames, one moving object
 #   f2095102  seed 95102, 60 frames
 #   f2095103  seed 95103, 60 frames, one moving object
+# SET=fresh21: three more, fixed in the twenty-seventh session, after fresh20's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f2195NNN); develop nothing on them:
+#   f2195201  seed 95201, 60 frames, one moving object
+#   f2195202  seed 95202, 60 frames
+#   f2195203  seed 95203, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -192,10 +199,12 @@ elif [ "$SET" = fresh19 ]; then
   RUNS=$'f1995001 95001 60 1\nf1995002 95002 60 0\nf1995003 95003 60 1'
 elif [ "$SET" = fresh20 ]; then
   RUNS=$'f2095101 95101 60 1\nf2095102 95102 60 0\nf2095103 95103 60 1'
+elif [ "$SET" = fresh21 ]; then
+  RUNS=$'f2195201 95201 60 1\nf2195202 95202 60 0\nf2195203 95203 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19 or fresh20, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20 or fresh21, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
