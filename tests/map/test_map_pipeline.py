@@ -154,3 +154,42 @@ def test_map_evaluation_counts_map_obstacles_on_no_true_obstacle(mapped, tmp_pat
     line = (f"on a true obstacle (half their points within 2 cm) | "
             f"{r['map_obstacles_on_obstacle']}/{r['map_obstacles'] + 1}")
     assert line in format_map_report(g)
+
+
+def test_map_totals_reads_the_checks_of_eval_reports(mapped, tmp_path, capsys, monkeypatch):
+    """scripts/map_totals.py sums `orbitsight eval`'s map checks over runs; it parses the
+    report text, so this ties it to the report's real format."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "scripts" / "map_totals.py"
+    spec = importlib.util.spec_from_file_location("map_totals", path)
+    totals = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "map_totals", totals)  # its dataclass looks it up
+    spec.loader.exec_module(totals)
+
+    rec, out = mapped
+    r = evaluate_map(rec, out)
+    assert main(["eval", str(rec), str(out)]) == 0
+    report = capsys.readouterr().out
+    runs = tmp_path / "eval-map"
+    runs.mkdir()
+    (runs / "t_eval.txt").write_text(report)
+    (runs / "td_eval.txt").write_text(report)  # its RGB-D twin, by name
+    checks = totals.read_report(runs / "t_eval.txt")
+    assert checks.one_to_one == (r["workspace_one_to_one"], r["workspace_targets"])
+    found = sum(row["found"] for row in r["obstacles"])
+    assert checks.obstacles == (found, len(r["obstacles"]))
+    assert checks.targets_as_obstacles == len(r["targets_as_obstacles"]) == 0
+    red = r["per_target_reduction"]  # the report rounds to whole per cent
+    assert checks.fusion_obj == all(round(100 * red[k]) >= 30 for k in ("trans_m", "param_pct"))
+    assert totals.main([str(runs)]) == 0
+    table = capsys.readouterr().out
+    assert "| RGB-D | 1 |" in table and "| both | 2 |" in table
+    n, d = checks.one_to_one
+    assert f"| {2 * n}/{2 * d} (" in table.splitlines()[-1]
+
+    (runs / "x_eval.txt").write_text(report.split("map:")[0])  # no map table
+    assert totals.main([str(runs)]) == 1
+    assert "x_eval.txt: no map table" in capsys.readouterr().err
