@@ -58,3 +58,41 @@ def test_refuses_to_write_into_the_recording(run):
     rec, _ = run
     with pytest.raises(OrbitsightError, match="must not be the recording"):
         run_recording(rec, rec, OracleDetector(rec), progress=False)
+
+
+def test_a_failed_run_leaves_the_earlier_runs_outputs_as_they_were(run, tmp_path):
+    """A corrupt image in the second frame stops the run after the first frame was
+    processed; the earlier run in the same folder keeps every file, points/ too."""
+    import shutil
+
+    from orbitsight.errors import RecordingError
+    from orbitsight.pipeline import PipelineConfig
+
+    rec, done = run
+    out = tmp_path / "res"
+    shutil.copytree(done, out)
+    (out / "points" / "000000.npz").write_bytes(b"an earlier run's")  # not this run's bytes
+
+    def snapshot():
+        return {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*"))
+                if p.is_file()}
+
+    before = snapshot()
+    assert any(str(p).startswith("points/") for p in before) and "scene.json" in map(str, before)
+    bad = tmp_path / "rec"
+    shutil.copytree(rec, bad)
+    (bad / "left" / "000001.png").write_bytes(b"not a png")
+    with pytest.raises(RecordingError, match="000001.png"):
+        run_recording(bad, out, OracleDetector(bad), progress=False)
+    assert snapshot() == before  # nothing added, nothing half-written
+
+    # a run without the map removes the earlier run's map: it is not this run's
+    from dataclasses import replace
+
+    run_recording(rec, out, OracleDetector(rec), replace(PipelineConfig(), map=None),
+                  frames=[0], progress=False)
+    left = {str(p) for p in snapshot()}
+    assert not left & {"scene.json", "scene.glb", "planning_scene.yaml", "scene.scene",
+                       "occupancy.npz"}
+    assert sorted(p for p in left if p.startswith("points/")) == ["points/000000.npz"]
+    assert [f["frame"] for f in read_frames_jsonl(out / "frames.jsonl")] == [0]

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from orbitsight.errors import OrbitsightError
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.support import SUPPORT_PARAM, ring_support
-from orbitsight.io.recording import Recording, frame_name
+from orbitsight.io.recording import Recording, atomic_dir, frame_name
 from orbitsight.io.results import ResultsWriter, detection_result, object_record
 from orbitsight.map.builder import MapBuilder, MapConfig
 from orbitsight.refine import LiftConfig, MinCutConfig, lift_keypoints, refine_mask
@@ -142,7 +142,12 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
                   progress: bool = True, lod: int = 2) -> Path:
     """Process a recording; writes detections.json, frames.jsonl and points/ under out_dir,
     and with ``cfg.map`` the fused map (scene.json, scene.glb, the planning scene, and the
-    voxel map as occupancy.npz) at ``lod``."""
+    voxel map as occupancy.npz) at ``lod``.
+
+    Nothing is written until every frame has been processed: a run that fails (a
+    corrupt image in frame 30) leaves an earlier run's outputs in ``out_dir`` as they
+    were.  Without ``cfg.map`` an earlier run's map files are removed, so that the map
+    left beside the new detections is never another run's."""
     if lod not in (0, 1, 2):
         raise OrbitsightError(f"lod must be 0, 1 or 2, got {lod}")
     rec = Recording(recording)
@@ -153,24 +158,27 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
     if not todo:
         raise OrbitsightError(f"{rec.root}: none of the requested frames exist")
     writer = ResultsWriter(out)
-    points_dir = out / "points"
-    points_dir.mkdir(parents=True, exist_ok=True)
     builder = MapBuilder(rec.rig.K_left, rec.rig.dist_left, cfg.map) if cfg.map else None
-    for f in tqdm(todo, unit="frame", desc="run", disable=not progress, file=sys.stderr):
-        res = process_frame(rec, f, detector, cfg)
-        if builder is not None:
-            t0 = time.perf_counter()
-            builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores, res.objects,
-                           res.detector_masks)
-            res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
-        writer.add_frame(f, rec.time(f), res.detections, [object_record(o) for o in res.objects],
-                         res.skipped, res.timing_ms, res.per_detection_ms)
-        if res.points:
-            np.savez_compressed(points_dir / frame_name(f).replace(".png", ".npz"),
-                                **{f"det_{i}": p for i, p in res.points.items()})
-    writer.close()
-    if builder is not None:
-        from orbitsight.map.export import write_scene
+    with atomic_dir(out / "points") as points_dir:
+        for f in tqdm(todo, unit="frame", desc="run", disable=not progress, file=sys.stderr):
+            res = process_frame(rec, f, detector, cfg)
+            if builder is not None:
+                t0 = time.perf_counter()
+                builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
+                               res.objects, res.detector_masks)
+                res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
+            writer.add_frame(f, rec.time(f), res.detections,
+                             [object_record(o) for o in res.objects], res.skipped,
+                             res.timing_ms, res.per_detection_ms)
+            if res.points:
+                np.savez_compressed(points_dir / frame_name(f).replace(".png", ".npz"),
+                                    **{f"det_{i}": p for i, p in res.points.items()})
+        from orbitsight.map.export import OCCUPANCY_FILE, OUTPUT_FILES, write_scene
 
-        write_scene(builder.scene(), out, lod=lod)
+        if builder is not None:  # validated before anything is written
+            write_scene(builder.scene(), out, lod=lod)
+        else:
+            for name in (*OUTPUT_FILES, OCCUPANCY_FILE):
+                (out / name).unlink(missing_ok=True)
+        writer.close()
     return out

@@ -94,3 +94,21 @@ def test_atomic_files_get_normal_permissions(tmp_path):
         tmp.write_text("{}")
     mode = stat.S_IMODE(os.stat(tmp_path / "b.json").st_mode)
     assert mode == FILE_MODE and mode & stat.S_IRGRP
+
+
+def test_atomic_dir_replaces_a_folder_whole_or_not_at_all(tmp_path):
+    from orbitsight.io.recording import atomic_dir
+
+    target = tmp_path / "points"
+    target.mkdir()
+    (target / "old.npz").write_text("old")
+    with pytest.raises(RuntimeError), atomic_dir(target) as part:
+        (part / "new.npz").write_text("half")
+        raise RuntimeError("boom")
+    assert [p.name for p in target.iterdir()] == ["old.npz"]
+    assert [p.name for p in tmp_path.iterdir()] == ["points"]  # no hidden leftovers
+    (tmp_path / ".points.partial").mkdir()  # left by a run that was killed
+    with atomic_dir(target) as part:
+        (part / "new.npz").write_text("new")
+    assert [p.name for p in target.iterdir()] == ["new.npz"]  # the old one is gone
+    assert [p.name for p in tmp_path.iterdir()] == ["points"]

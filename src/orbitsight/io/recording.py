@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -70,6 +71,30 @@ def atomic_path(path: Path) -> Iterator[Path]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def atomic_dir(path: Path) -> Iterator[Path]:
+    """Yield an empty hidden folder beside ``path`` (``.NAME.partial``); on success it
+    replaces ``path`` whole (an old ``path`` is moved aside first and removed after), on
+    failure it is removed and ``path`` is left as it was."""
+    path = Path(path)
+    partial, old = (path.parent / f".{path.name}.{s}" for s in ("partial", "old"))
+    for stale in (partial, old):  # left by a run that was killed
+        if stale.exists():
+            shutil.rmtree(stale)
+    partial.mkdir(parents=True)
+    try:
+        yield partial
+        if path.exists():
+            path.rename(old)
+        partial.rename(path)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        if old.exists() and not path.exists():
+            old.rename(path)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def write_json_atomic(path: Path, data, indent: int | None = None) -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from orbitsight.errors import OrbitsightError
-from orbitsight.io.recording import Recording, frame_name, write_png_atomic
+from orbitsight.io.recording import Recording, atomic_dir, frame_name, write_png_atomic
 from orbitsight.stereo.config import StereoConfig
 from orbitsight.stereo.depth import depth_for_frame
 
@@ -58,11 +58,7 @@ def run_depth(
         raise OrbitsightError(
             f"{out}: already exists; remove it or write elsewhere (overwrite=True)"
         )
-    partial = out.parent / f".{out.name}.partial"
-    if partial.exists():
-        shutil.rmtree(partial)
-    partial.mkdir(parents=True)
-    try:
+    with atomic_dir(out) as partial:
         replace(rec.rig, depth_scale=OUT_DEPTH_SCALE).save(partial / "rig.json")
         tel = rec.root / "telemetry.jsonl"
         if tel.is_file():
@@ -79,10 +75,4 @@ def run_depth(
             write_png_atomic(partial / "depth" / name, depth_to_mm_u16(df.depth))
             # The left image is copied byte for byte: same pixels, no re-encoding.
             shutil.copyfile(rec.root / "left" / name, partial / "left" / name)
-        if out.exists():
-            shutil.rmtree(out)
-        partial.rename(out)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
     return out
