@@ -19,11 +19,11 @@ have their shaft length S fitted off far more often (docs/map.md, *A size fitted
 from __future__ import annotations
 
 import argparse
-import json
-from collections import Counter, defaultdict
+from collections import Counter
 from pathlib import Path
 
 from orbitsight.catalog import get_template
+from orbitsight.io.results import placed_with_truth
 
 
 def main() -> int:
@@ -52,27 +52,13 @@ def main() -> int:
             if not f.exists():
                 ap.error(f"{f} does not exist")
         kind = "RGB-D" if (rec / "depth").is_dir() else "stereo"
-        by_image = defaultdict(list)
-        for d in json.loads((out / "detections.json").read_text()):
-            by_image[d["image_id"]].append(d)
-        for line in (out / "frames.jsonl").read_text().splitlines():
-            frame = json.loads(line)
-            f = frame["frame"]
-            gt_path = rec / "gt" / "frames" / f"{f:06d}.json"
-            truth = {t["id"]: t for t in json.loads(gt_path.read_text())["targets"]}
-            for o in frame.get("objects", []):
-                dets = by_image[f]
-                if o["class"] != args.cls or o["detection"] >= len(dets):
-                    continue
-                t = truth.get(dets[o["detection"]].get("gt_instance_id"))
-                if t is None:
-                    continue
-                est, true = o["params"][args.param], t["params"][args.param]
-                key = (kind, "seen" if t["keypoints"][kp][2] == 2 else "hidden")
-                counts[key + ("n",)] += 1
-                counts[key + ("off",)] += abs(est - true) > args.off * true
-                counts[key + ("bound",)] += (est - lo <= 0.01 * (hi - lo)
-                                             and true - lo > 0.1 * (hi - lo))
+        for _, o, t in placed_with_truth(rec, out, args.cls):
+            est, true = o["params"][args.param], t["params"][args.param]
+            key = (kind, "seen" if t["keypoints"][kp][2] == 2 else "hidden")
+            counts[key + ("n",)] += 1
+            counts[key + ("off",)] += abs(est - true) > args.off * true
+            counts[key + ("bound",)] += (est - lo <= 0.01 * (hi - lo)
+                                         and true - lo > 0.1 * (hi - lo))
     print(f"| depth | {args.keypoint} | {args.cls} estimates | {args.param} off by > "
           f"{100 * args.off:.0f} % | at the lower bound {lo:g}, truth above |")
     print("| --- | --- | ---: | ---: | ---: |")

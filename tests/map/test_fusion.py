@@ -276,3 +276,29 @@ def test_a_parameter_no_frame_measured_is_listed_with_the_catalogs_spread():
             assert o.params["F"] == pytest.approx(0.425)
             assert o.param_std["F"] == pytest.approx((hi - lo) / np.sqrt(12.0))
         assert o.param_std["D"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_few_frames_that_saw_the_part_outweigh_many_guesses():
+    # f2195203's dish: its feed seen in 9 of 60 frames, F the catalog's middle (0.425) in
+    # the rest; 5 frames that saw the part are enough (FusionConfig.part_min_measured),
+    # 4 are not, and a handrail's height keeps min_measured (10) whatever the count
+    T = S.pose([0.3, 0.1, 1.6], [0.2, -0.4, 0.1])
+    cfg = FusionConfig()
+    assert ("antenna_dish", "F", 5) in cfg.part_min_measured
+    for cls, name, guess, true, measured, expect_true in (
+            ("antenna_dish", "F", 0.425, 0.48, 5, True),
+            ("antenna_dish", "F", 0.425, 0.48, 4, False),
+            ("grapple_fixture", "S", 0.2, 0.29, 5, True),
+            ("handrail", "S", 0.075, 0.07, 5, False)):
+        params = dict(get_template(cls).default_params())
+        fusion = ObjectFusion(cfg)
+        for f in range(30):
+            e = S.estimate(cls, T, params={**params, name: true if f < measured else guess})
+            if f >= measured:
+                e.extra["unmeasured"] = (name,)
+            fusion.update(f, [e])
+        (o,) = fusion.objects()
+        if expect_true:  # the mean of the frames that measured it
+            assert o.params[name] == pytest.approx(true, abs=1e-6), (cls, measured)
+        else:  # the mean of all frames, guesses included
+            assert abs(o.params[name] - true) > 0.5 * abs(guess - true), (cls, measured)

@@ -193,3 +193,23 @@ def test_map_totals_reads_the_checks_of_eval_reports(mapped, tmp_path, capsys, m
     (runs / "x_eval.txt").write_text(report.split("map:")[0])  # no map table
     assert totals.main([str(runs)]) == 1
     assert "x_eval.txt: no map table" in capsys.readouterr().err
+
+
+def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(mapped):
+    """The analysis scripts' join (scripts/measured_by_track.py, param_by_keypoint.py):
+    every placed object of the oracle run, with the true target its detection came
+    from, and the class filter."""
+    import json
+
+    from orbitsight.io.results import placed_with_truth, read_frames_jsonl
+
+    rec, out = mapped
+    pairs = list(placed_with_truth(rec, out))
+    placed = sum(len(f["objects"]) for f in read_frames_jsonl(out / "frames.jsonl"))
+    assert placed > 0 and len(pairs) == placed  # the oracle's detections all name one
+    for frame, o, t in pairs:
+        gt = json.loads((rec / "gt" / "frames" / f"{frame['frame']:06d}.json").read_text())
+        assert t in gt["targets"] and t["class"] == o["class"]
+    cls = pairs[0][1]["class"]
+    assert all(o["class"] == cls for _, o, _ in placed_with_truth(rec, out, cls))
+    assert not list(placed_with_truth(rec, out, "no_such_class"))

@@ -90,3 +90,27 @@ class ResultsWriter:
 
 def read_frames_jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+def placed_with_truth(recording: Path, results: Path, class_name: str | None = None):
+    """Yield (frame record, object record, true target) for every placed object of an
+    oracle run (``results``: ``detections.json`` with the oracle's ``gt_instance_id``,
+    ``frames.jsonl``) whose detection names a target of the generated ``recording``'s
+    ground truth (``gt/frames``); only ``class_name``'s objects when given.  For the
+    analysis scripts: ground truth is only ever read to score."""
+    recording, results = Path(recording), Path(results)
+    by_image: dict[int, list[dict]] = {}
+    for d in json.loads((results / "detections.json").read_text()):
+        by_image.setdefault(d["image_id"], []).append(d)
+    for frame in read_frames_jsonl(results / "frames.jsonl"):
+        f = frame["frame"]
+        gt = json.loads((recording / "gt" / "frames" / f"{f:06d}.json").read_text())
+        truth = {t["id"]: t for t in gt["targets"]}
+        dets = by_image.get(f, [])
+        for o in frame.get("objects", []):
+            if (class_name is not None and o["class"] != class_name) \
+                    or o["detection"] >= len(dets):
+                continue
+            t = truth.get(dets[o["detection"]].get("gt_instance_id"))
+            if t is not None:
+                yield frame, o, t

@@ -93,6 +93,18 @@ class FusionConfig:
     handrail's height from a stereo surface is off by 1-2 cm now and then, and the
     median of a few such does not leave them out (map92003: 6 of 53, median 15 mm
     low; map60: 36 of 60, 2 mm)."""
+    part_min_measured: tuple[tuple[str, str, int], ...] = (
+        ("antenna_dish", "F", 5), ("grapple_fixture", "S", 5))
+    """(class, parameter, count): ``min_measured`` for a parameter that a frame measures
+    only where it saw one part (``FitConfig.part_evidence``: a dish's feed, a grapple
+    fixture's knob).  A frame that did not see the part holds the fit's start, a guess
+    that says nothing, so a few frames that saw the part outweigh any number of
+    guesses.  Over the 92 map runs of the twenty-eighth session the frames that measured
+    F or S were off by a median of at most 22 mm in every track with 5 or more of them
+    (2, 2 and 12 mm in the three with 5-9), while the 51 guesses of f2195203's dish
+    (F 0.425, the catalog's middle) outvoted its 9 measured frames (F 54 mm short, its
+    feed an obstacle); the two tracks with one measured frame were 79 and 187 mm off
+    in it (docs/map.md, *Fusion*)."""
     bound_quantile: float = 0.9
     """A parameter that is a lower bound in some observations (a plate's side out of
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
@@ -345,15 +357,16 @@ class Track:
     def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) per parameter over all observations; a parameter that some
         observations did not measure (``Observation.unmeasured``) from the others when
-        there are ``cfg.min_measured`` of them, and, where some observations hold it as a
-        lower bound (``Observation.open_sides``), at least ``cfg.bound_quantile`` of
-        those bounds."""
+        there are ``cfg.min_measured`` of them (``cfg.part_min_measured`` for a part's),
+        and, where some observations hold it as a lower bound
+        (``Observation.open_sides``), at least ``cfg.bound_quantile`` of those bounds."""
         pv = np.array([[o.params[n] for n in names] for o in self.observations])
         w = np.array([o.weight for o in self.observations])
         mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
+        least_seen = {p: k for c, p, k in cfg.part_min_measured if c == self.class_name}
         for j, n in enumerate(names):
             seen = np.array([n not in o.unmeasured for o in self.observations])
-            if seen.sum() >= cfg.min_measured and not seen.all():
+            if seen.sum() >= least_seen.get(n, cfg.min_measured) and not seen.all():
                 m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
                 mean[j], std[j] = m[0], s[0]
                 continue
