@@ -213,3 +213,28 @@ def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(m
     cls = pairs[0][1]["class"]
     assert all(o["class"] == cls for _, o, _ in placed_with_truth(rec, out, cls))
     assert not list(placed_with_truth(rec, out, "no_such_class"))
+
+
+def test_fit_time_by_class_counts_every_detection_of_the_run(mapped, capsys, monkeypatch):
+    """scripts/fit_time_by_class.py reads `orbitsight run`'s per-detection timings: one
+    row per placed class and one for the skipped, counting every detection once."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    from orbitsight.io.results import read_frames_jsonl
+
+    path = Path(__file__).parents[2] / "scripts" / "fit_time_by_class.py"
+    spec = importlib.util.spec_from_file_location("fit_time_by_class", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    _, out = mapped
+    monkeypatch.setattr(sys, "argv", ["fit_time_by_class.py", str(out)])
+    assert script.main() == 0
+    rows = [line.split("|")[1:3] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ") and not line.startswith(("| class", "| ---"))]
+    counts = {name.strip(): int(n) for name, n in rows}
+    frames = read_frames_jsonl(out / "frames.jsonl")
+    assert sum(counts.values()) == sum(len(f["detection_timing_ms"]) for f in frames)
+    placed = {o["class"] for f in frames for o in f["objects"]}
+    assert placed and placed <= set(counts)
