@@ -103,8 +103,8 @@ class FusionConfig:
     F or S were off by a median of at most 22 mm in every track with 5 or more of them
     (2, 2 and 12 mm in the three with 5-9), while the 51 guesses of f2195203's dish
     (F 0.425, the catalog's middle) outvoted its 9 measured frames (F 54 mm short, its
-    feed an obstacle); the two tracks with one measured frame were 79 and 187 mm off
-    in it (docs/map.md, *Fusion*)."""
+    feed an obstacle); the three tracks with one measured frame were 1, 79 and 187 mm
+    off in it (docs/map.md, *Fusion*)."""
     bound_quantile: float = 0.9
     """A parameter that is a lower bound in some observations (a plate's side out of
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
