@@ -152,9 +152,8 @@
 #   f2195202  seed 95202, 60 frames
 #   f2195203  seed 95203, 60 frames, one moving object
 # SET=fresh22: three more, fixed in the twenty-eighth session, after fresh21's run and
-# before any of these was generated, and run once at the twenty-eighth session's end on
-# its final code (commit 382bc9f; blocks map-f2295NNN); from then on they are no longer
-# held out:
+# before any of these was generated, and run once near the twenty-eighth session's end
+# (commit 382bc9f; blocks map-f2295NNN); from then on they are no longer held out:
 #   f2295301  seed 95301, 60 frames, one moving object
 #   f2295302  seed 95302, 60 frames
 #   f2295303  seed 95303, 60 frames, one moving object

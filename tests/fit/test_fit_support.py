@@ -316,3 +316,41 @@ def test_a_surface_the_camera_sees_from_behind_is_not_the_rails():
     args = ("handrail", T_fit, {"A": 0.5, "S": 0.075}, _surface(T_true))
     assert onto_support(*args) is None
     assert onto_support(*args, SupportConfig(camera_side=False)) is not None
+
+
+def test_a_rail_fitted_upside_down_with_its_height_unmeasured_is_turned_by_the_depth():
+    # FitConfig.turn_past_margin: a rail rendered on the plane of its feet; the fit upside
+    # down (standoffs towards the camera) stands where the camera sees the hull behind
+    # it, the half turn about the bar does not
+    import scenes as S
+
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.object import FitConfig, _measured, _turn_by_view
+
+    fr, params, T = S.scene("handrail", 2, distance=1.2, neighbour=False)
+    # the hull it is mounted on: the plane of its feet, wherever the rail is not
+    n, p0 = T[:3, 2], T[:3, 3]
+    along = S.RAYS @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hull = np.where(np.abs(along) > 1e-6, (p0 @ n) / along, np.nan) * S.RAYS[..., 2]
+    rail = fr.instances_left == 1
+    z = np.where(rail, fr.depth_left, np.where(hull > 0, hull, np.nan)).astype(np.float64)
+    pts = S.depth_frame(fr.depth_left).points_cam[rail].astype(np.float64)
+    tpl, cfg = get_template("handrail"), FitConfig()
+    view = (z, S.RIG.K_left, S.RIG.dist_left)
+    h = params["S"] + 0.0125  # the bar's axis
+    half = np.diag([1.0, -1.0, -1.0, 1.0])
+    half[2, 3] = 2.0 * h
+    right = _measured(tpl, T, params, pts, cfg)
+    upside_down = _measured(tpl, T @ half, params, pts, cfg)
+    guess = {"unmeasured": ("S",)}
+    turned, extra = _turn_by_view(tpl, upside_down, guess, pts, view, cfg)
+    assert np.allclose(turned.T_cam_obj, T, atol=1e-9) and extra["turned_by_view"] > 0.1
+    kept, extra = _turn_by_view(tpl, right, guess, pts, view, cfg)
+    assert kept is right and extra == guess
+    # measured S, no depth to tell, or the check off: the fit stands as it is
+    for best, ex, v, c in ((upside_down, {}, view, cfg),
+                           (upside_down, guess, (np.full_like(z, np.nan),) + view[1:], cfg),
+                           (upside_down, guess, None, cfg),
+                           (upside_down, guess, view, FitConfig(turn_past_margin=None))):
+        assert _turn_by_view(tpl, best, ex, pts, v, c)[0] is best

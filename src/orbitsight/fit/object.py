@@ -262,6 +262,18 @@ class FitConfig:
     support: SupportConfig | None = field(default_factory=SupportConfig)
     """A mounted class's height above the surface seen around it (``fit.support``),
     when ``fit_object`` is given the points there; None: off."""
+    turn_past_margin: float | None = 0.1
+    """A mounted class whose height nothing measured (no surface, no foot: ``extra
+    ['unmeasured']`` names it) has its turn about the bar from the fit alone; it is
+    turned half a turn about the bar when the camera sees past the fitted model on this
+    much more of its camera-facing surface than past the turned one (``view_shares``,
+    with the frame's depth; None: off).  The standoffs of a rail fitted upside down
+    stand where the camera sees the hull or the sky behind them.  Over the map runs'
+    handrail estimates with S unmeasured, 78 of 380 were turned more than 30 degrees
+    (against 16 of 2 795 with S measured); on 61 of them (docs/fitting.md section 8,
+    *Upside down*) the margin took the half turn for 6 of the 10 fitted more than 90
+    degrees off (f1494503's rail 150-160 -> 29-39 degrees), for one as wrong either way
+    (102 -> 122) and for none of the 51 others."""
 
     support_stereo_z2: float = 0.004
     """``SupportConfig.inlier_z2`` with stereo depth: the residual layer's stereo
@@ -418,6 +430,7 @@ def fit_object(
                     f"limit {cfg.max_median_m:.3f} m)", index)
     base = _base_seen(tpl, order, inliers)
     best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
+    best, extra = _turn_by_view(tpl, best, extra, pts, view, cfg)
     used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
             if u]
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
@@ -700,6 +713,30 @@ def _refine(tpl, pts, obs, valid, weight, starts, params, order, inliers, cfg: F
     return best
 
 
+def _turn_by_view(tpl, best: JointResult, extra: dict, pts: np.ndarray, view,
+                  cfg: FitConfig) -> tuple[JointResult, dict]:
+    """``best`` turned half a turn about its bar when its height is unmeasured and the
+    camera sees past it more than past the turned pose (``FitConfig.turn_past_margin``);
+    unchanged otherwise, or when the turned pose does not fit the cloud."""
+    spec = SUPPORT_PARAM.get(tpl.name)
+    if (view is None or spec is None or cfg.turn_past_margin is None
+            or spec.param not in extra.get("unmeasured", ())):
+        return best, extra
+    # pi about the bar's axis: object x through (0, 0, S + the axis offset)
+    h = best.params[spec.param] + spec.axis_offset_m
+    M = np.diag([1.0, -1.0, -1.0, 1.0])
+    M[2, 3] = 2.0 * h
+    turned = best.T_cam_obj @ M
+    now = view_shares(tpl.name, best.params, best.T_cam_obj, *view, lod=cfg.joint.lod)
+    other = view_shares(tpl.name, best.params, turned, *view, lod=cfg.joint.lod)
+    if not (now.past - other.past > cfg.turn_past_margin):  # NaN: no depth to tell
+        return best, extra
+    flipped = _measured(tpl, turned, best.params, pts, cfg)
+    if flipped.median_abs_sdf_m > cfg.max_median_m:
+        return best, extra
+    return flipped, {**extra, "turned_by_view": round(now.past - other.past, 3)}
+
+
 def _estimate(tpl, det, best, T_world_cam, index, used, axis_only, **extra) -> ObjectEstimate:
     med = best.median_abs_sdf_m
     T_cam_obj = best.T_cam_obj
@@ -858,6 +895,7 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
             continue
         best, extra = _on_support(tpl, best, support, pts, open_share,
                                   _base_seen(tpl, np.arange(len(valid)), valid), cfg)
+        best, extra = _turn_by_view(tpl, best, extra, pts, view, cfg)
         why = _inconsistent(tpl, best, scored, score, max_back, max_see, view,
                             cfg.cloud_max_hidden if seen == 0 else None)
         if why is None:
