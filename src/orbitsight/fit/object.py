@@ -268,7 +268,8 @@ class FitConfig:
     turned half a turn about the bar when the camera sees past the fitted model on this
     much more of its camera-facing surface than past the turned one (``view_shares``,
     with the frame's depth; None: off).  The standoffs of a rail fitted upside down
-    stand where the camera sees the hull or the sky behind them.  Over the map runs'
+    stand where the camera sees the hull (or the rail itself) behind them; pixels
+    without depth, the sky's, are no evidence either way.  Over the map runs'
     handrail estimates with S unmeasured, 78 of 380 were turned more than 30 degrees
     (against 16 of 2 795 with S measured); on 61 of them (docs/fitting.md section 8,
     *Upside down*) the margin took the half turn for 6 of the 10 fitted more than 90
