@@ -96,3 +96,20 @@ def test_a_failed_run_leaves_the_earlier_runs_outputs_as_they_were(run, tmp_path
                        "occupancy.npz"}
     assert sorted(p for p in left if p.startswith("points/")) == ["points/000000.npz"]
     assert [f["frame"] for f in read_frames_jsonl(out / "frames.jsonl")] == [0]
+
+
+def test_run_names_the_frames_a_recording_lacks_and_steps_over_them(run, tmp_path, capsys):
+    import shutil
+
+    from orbitsight.cli import main
+
+    rec, _ = run
+    gap = tmp_path / "rec"
+    shutil.copytree(rec, gap)
+    for view in ("left", "right", "depth"):
+        (gap / view / "000000.png").unlink(missing_ok=True)
+    assert main(["run", str(gap), "--out", str(tmp_path / "res"), "--detector", "oracle",
+                 "--no-map", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"orbitsight: note: {gap / 'left'}: 1 of frames 0-1 missing (0), stepped over" in err
+    assert [f["frame"] for f in read_frames_jsonl(tmp_path / "res" / "frames.jsonl")] == [1]

@@ -151,9 +151,17 @@ def _stereo_cfg(a):
     return PRESETS[a.stereo]
 
 
+def _note_gaps(rec) -> None:
+    note = rec.gap_note()
+    if note:
+        print(f"orbitsight: note: {note}", file=sys.stderr)
+
+
 def _run_depth(a) -> int:
+    from orbitsight.io.recording import Recording
     from orbitsight.stereo import run_depth
 
+    _note_gaps(Recording(a.recording))
     print(run_depth(a.recording, a.out, _stereo_cfg(a), progress=not a.quiet,
                     overwrite=a.overwrite))
     return 0
@@ -162,7 +170,7 @@ def _run_depth(a) -> int:
 def _detector(a, recording: Path):
     from orbitsight.io.recording import Recording
 
-    Recording(recording)  # a missing or malformed recording is named first
+    _note_gaps(Recording(recording))  # a missing or malformed recording is named first
     if a.detector == "oracle":
         from orbitsight.detect.oracle import DEGRADED, OracleConfig, OracleDetector
 

@@ -112,3 +112,13 @@ def test_atomic_dir_replaces_a_folder_whole_or_not_at_all(tmp_path):
         (part / "new.npz").write_text("new")
     assert [p.name for p in target.iterdir()] == ["new.npz"]  # the old one is gone
     assert [p.name for p in tmp_path.iterdir()] == ["points"]
+
+
+def test_a_gap_in_the_frames_is_named(recording):
+    assert Recording(recording).missing_frames == [] and Recording(recording).gap_note() is None
+    for view in ("left", "right"):
+        (recording / view / "000001.png").rename(recording / view / "000004.png")
+    rec = Recording(recording)
+    assert rec.frames == [0, 4] and rec.missing_frames == [1, 2, 3]
+    note = f"{recording / 'left'}: 3 of frames 0-4 missing (1, 2, 3), stepped over"
+    assert rec.gap_note() == note

@@ -200,6 +200,23 @@ class Recording:
         return frames
 
     @property
+    def missing_frames(self) -> list[int]:
+        """Frame numbers below the last one that ``left/`` lacks (frames are numbered from
+        0, ``formats.md``): a gap the pipeline steps over, which ``orbitsight run`` and
+        ``orbitsight depth`` report."""
+        have = set(self.frames)
+        return [f for f in range(self.frames[-1]) if f not in have]
+
+    def gap_note(self) -> str | None:
+        """One line naming the frames ``left/`` lacks, or None when there is no gap."""
+        gone = self.missing_frames
+        if not gone:
+            return None
+        shown = ", ".join(str(f) for f in gone[:8]) + (", ..." if len(gone) > 8 else "")
+        return (f"{self.root / 'left'}: {len(gone)} of frames 0-{self.frames[-1]} missing "
+                f"({shown}), stepped over")
+
+    @property
     def has_depth(self) -> bool:
         return (self.root / "depth").is_dir()
 
