@@ -221,3 +221,28 @@ def test_a_class_keypoint_weight_for_sensor_depth_lets_the_cloud_outweigh_keypoi
     assert rot_1 > 2.0, errors  # at weight 1 the keypoints do turn it
     stereo = FitConfig(keypoint_weights_sensor=(("oru_box", 0.2),)).for_depth("stereo")
     assert stereo.keypoint_weights == ()
+
+
+def test_a_fuel_tank_whose_cloud_shows_one_dome_leaves_its_length_a_lower_bound():
+    """Seen from one end, as stereo sees a tank whose body recedes behind its near dome,
+    the cloud holds that dome only and cannot tell C (``FitConfig.open_ends``): the far
+    end is an open side and C a lower bound.  The same tank with its whole cloud keeps
+    both ends."""
+    det, _, lifted, refined, params, T = _inputs("fuel_tank", 1)
+    assert lifted.valid[0]  # the valve, with depth; the other keypoints as rays
+    one = _keep(lifted, 1, True)
+    est = fit_object(det, one, refined, EYE, FitConfig())
+    assert not isinstance(est, Skip) and "open_sides" not in est.extra, est
+    z = (refined.points_cam - T[:3, 3]) @ T[:3, 2]
+    dome = RefinedObject(refined.mask, refined.points_cam[z > params["C"] / 2])
+    est = fit_object(det, one, dome, EYE, FitConfig())
+    assert not isinstance(est, Skip), est
+    assert est.extra["open_sides"] == ["-z"] and est.extra["unmeasured"] == ("C",)
+    off = FitConfig(open_ends=())
+    assert "open_sides" not in fit_object(det, one, dome, EYE, off).extra
+    # the map moves a frame that saw the valve end onto a longer fused C with that end kept
+    from orbitsight.fit.sides import keep_seen_sides
+
+    moved = keep_seen_sides("fuel_tank", np.eye(4), {"R": 0.2, "C": 0.1}, {"R": 0.2, "C": 0.5},
+                            ["-z"])
+    assert moved[2, 3] == pytest.approx(-0.2)  # the valve end, at C/2 + R, stays at 0.25

@@ -43,6 +43,7 @@ from orbitsight.fit.plate import (
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.rim import RimConfig, measure_rim, place_rim
+from orbitsight.fit.sides import lower_bounds
 from orbitsight.fit.size import (
     SizeConfig,
     cloud_param_mask,
@@ -243,6 +244,17 @@ class FitConfig:
     the knob hidden, S was off by more than 10 % in 39 % of stereo fits and 17 % of
     RGB-D ones, against 11 % and 2 % with it seen (``scripts/param_by_keypoint.py``
     over 74 map runs, twenty-sixth session; docs/map.md)."""
+    open_ends: tuple[tuple[str, float, float], ...] = (("fuel_tank", 0.02, 0.02),)
+    """(class, band m, share): an end of the class's z axis is *open*
+    (``extra['open_sides']`` '+z' or '-z', ``fit.sides``) when no keypoint used lies
+    past its middle plane (template z = 0) on that side and fewer than ``share`` of
+    the refined points lie beyond ``band`` there.  A fuel tank seen from one end shows
+    that end's dome, and a cylinder of its radius behind the dome hides behind it: the
+    fit leaves C at whatever fits the dome (f2395402's tank 3 with stereo: C 0.00-0.04
+    against 0.53 in all 42 frames, placed 22-25 cm short), so C is a lower bound there.
+    Over the 104 kept map runs (offline, on the refined points ``orbitsight run`` keeps)
+    this flagged 147 of 1370 tank estimates, C off by 75 mm at the median against 6 mm
+    for the others, and 64 of the 83 more than 10 cm off."""
     part_border_px: int = 10
     """... and a fit that puts the keypoint within this of the image border, or outside
     the image, measured only the part in view (over the 82 map runs, dish fits with F
@@ -574,6 +586,7 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
     (``view``: depth, K, dist) that place within ``part_border_px`` of the image border
     or outside it."""
     names = list(tpl.keypoint_names)
+    extra = _open_ends(tpl, best, pts, used, cfg, extra)
     guessed = []
     for cls, param, kp, radius, least, off_axis in cfg.part_evidence:
         if cls != tpl.name or kp in used:
@@ -593,6 +606,28 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
         return extra
     return {**extra, "unmeasured": tuple(dict.fromkeys((*extra.get("unmeasured", ()),
                                                         *guessed)))}
+
+
+def _open_ends(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,
+               extra: dict) -> dict:
+    """``extra`` with the ends of ``FitConfig.open_ends`` that nothing saw added to
+    ``open_sides``, and the parameter they bound to ``unmeasured``."""
+    spec = [(band, share) for cls, band, share in cfg.open_ends if cls == tpl.name]
+    if not spec or len(pts) == 0:
+        return extra
+    band, share = spec[0]
+    T = best.T_cam_obj
+    z = (pts - T[:3, 3]) @ T[:3, 2]
+    kz = tpl.keypoints_at(best.params)[:, 2]
+    used_z = kz[np.isin(tpl.keypoint_names, used)]
+    ends = [s for s, sign in (("+z", 1.0), ("-z", -1.0))
+            if not np.any(sign * used_z > band) and np.mean(sign * z > band) < share]
+    if not ends or len(ends) == 2:  # both: the cloud lies on the middle plane, no cue
+        return extra
+    sides = tuple(dict.fromkeys((*extra.get("open_sides", ()), *ends)))
+    bound = tuple(sorted(lower_bounds(tpl.name, sides)))
+    return {**extra, "open_sides": list(sides),
+            "unmeasured": tuple(dict.fromkeys((*extra.get("unmeasured", ()), *bound)))}
 
 
 def _measured(tpl, T: np.ndarray, params: dict[str, float], pts: np.ndarray,

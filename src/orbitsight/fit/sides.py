@@ -2,10 +2,11 @@
 map moves a target whose parameter changes with its seen sides kept in place.
 
 A target cut by the image border or hidden in part (a solar panel, ``fit.plate``; a
-handrail, ``fit.bar``) is measured where its own edge is seen.  Along an axis where
+handrail, ``fit.bar``; a fuel tank seen from one end, ``FitConfig.open_ends``) is
+measured where its own edge is seen.  Along an axis where
 one side is not seen (*open*), the extent seen is a lower bound of the parameter
 measured along that axis.  ``ObjectEstimate.extra['open_sides']`` names the open
-sides as '-x', '+x', '-y', '+y' in the target's frame.
+sides as '-x', '+x', '-y', '+y' (a tank's ends '-z', '+z') in the target's frame.
 """
 
 from __future__ import annotations
@@ -15,10 +16,12 @@ import numpy as np
 SIDE_PARAMS: dict[str, dict[str, str]] = {
     "solar_panel": {"x": "L", "y": "W"},
     "handrail": {"x": "A"},
+    "fuel_tank": {"z": "C"},
 }
 """Per class, the parameter measured between the two sides of each axis: a panel's
 length and width; a handrail's distance between its standoffs, which its bar
-overhangs by the same amount at both ends."""
+overhangs by the same amount at both ends; a fuel tank's cylinder length, between its
+two domes (seen from one end, ``FitConfig.open_ends``)."""
 
 
 def lower_bounds(class_name: str, open_sides) -> frozenset[str]:

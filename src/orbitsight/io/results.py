@@ -50,7 +50,7 @@ def object_record(est: ObjectEstimate) -> dict:
     }
     if np.isfinite(est.residual_m):
         rec["residual_m"] = round(float(est.residual_m), 6)
-    if est.extra.get("outline"):  # a plate placed from its outline (fit.plate)
+    if est.extra.get("outline") or est.extra.get("open_sides"):  # seen in part (fit.sides)
         rec["open_sides"] = list(est.extra.get("open_sides", ()))
     if est.extra.get("unmeasured"):  # parameters the fit did not measure: guesses
         rec["unmeasured"] = list(est.extra["unmeasured"])
