@@ -122,3 +122,12 @@ def test_a_gap_in_the_frames_is_named(recording):
     assert rec.frames == [0, 4] and rec.missing_frames == [1, 2, 3]
     note = f"{recording / 'left'}: 3 of frames 0-4 missing (1, 2, 3), stepped over"
     assert rec.gap_note() == note
+
+
+def test_frames_a_depth_folder_lacks_are_named(recording):
+    (recording / "depth").mkdir()
+    cv2.imwrite(str(recording / "depth" / "000000.png"), np.full((48, 64), 1500, np.uint16))
+    rec = Recording(recording)
+    assert rec.frames_without_depth == [1]
+    assert rec.gap_note() == (f"{recording / 'depth'}: 1 of frames 0-1 missing (1), "
+                              "depth from stereo there")

@@ -207,14 +207,26 @@ class Recording:
         have = set(self.frames)
         return [f for f in range(self.frames[-1]) if f not in have]
 
+    @property
+    def frames_without_depth(self) -> list[int]:
+        """Frames of ``left/`` that a recording with ``depth/`` has no depth image for:
+        their depth comes from stereo when ``right/`` has them (``depth_for_frame``)."""
+        if not self.has_depth:
+            return []
+        return [f for f in self.frames if not (self.root / "depth" / frame_name(f)).is_file()]
+
     def gap_note(self) -> str | None:
-        """One line naming the frames ``left/`` lacks, or None when there is no gap."""
-        gone = self.missing_frames
-        if not gone:
-            return None
-        shown = ", ".join(str(f) for f in gone[:8]) + (", ..." if len(gone) > 8 else "")
-        return (f"{self.root / 'left'}: {len(gone)} of frames 0-{self.frames[-1]} missing "
-                f"({shown}), stepped over")
+        """One line naming the frames ``left/`` lacks, and those ``depth/`` lacks, or None
+        when there is no gap."""
+        notes = []
+        for gone, what in ((self.missing_frames, "stepped over"),
+                           (self.frames_without_depth, "depth from stereo there")):
+            if gone:
+                folder = "left" if what == "stepped over" else "depth"
+                shown = ", ".join(str(f) for f in gone[:8]) + (", ..." if len(gone) > 8 else "")
+                notes.append(f"{self.root / folder}: {len(gone)} of frames 0-{self.frames[-1]} "
+                             f"missing ({shown}), {what}")
+        return "; ".join(notes) or None
 
     @property
     def has_depth(self) -> bool:
