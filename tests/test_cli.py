@@ -43,3 +43,14 @@ def test_run_names_a_missing_recording(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope: no such recording folder" in err[0]
     assert not (tmp_path / "res").exists()
+
+
+def test_generate_says_when_fewer_objects_move_than_asked(tmp_path, capsys):
+    out = tmp_path / "rec"
+    assert main(["generate", "--out", str(out), "--frames", "1", "--seed", "1",
+                 "--size", "160x120", "--moving", "40", "--quiet"]) == 0
+    scene = json.loads((out / "gt" / "scene.json").read_text())
+    moving = sum(any(o["velocity_world"]) for o in (*scene["targets"], *scene["obstacles"]))
+    assert 0 < moving < 40
+    err = capsys.readouterr().err
+    assert f"orbitsight: note: {out}: {moving} objects move, not 40 (only free-floating" in err

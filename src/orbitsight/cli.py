@@ -7,6 +7,7 @@ Every user error (bad flag, missing file, bad calibration) ends in one line,
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from pathlib import Path
@@ -77,7 +78,21 @@ def _run_generate(a) -> int:
     )
     for path in generate(a.out, opts):
         print(path)
+        if a.moving:
+            _note_moving(Path(path), a.moving)
     return 0
+
+
+def _note_moving(path: Path, asked: int) -> None:
+    """Say so when fewer objects move than ``--moving`` asked: only free-floating ones
+    move, and only where a motion keeps them apart and in range."""
+    scene = json.loads((path / "gt" / "scene.json").read_text())
+    moving = sum(any(o.get("velocity_world", ())) or any(o.get("omega_world", ()))
+                 for o in (*scene["targets"], *scene["obstacles"]))
+    if moving < asked:
+        print(f"orbitsight: note: {path}: {moving} object{'s' * (moving != 1)} move, not "
+              f"{asked} (only free-floating ones move, where a motion keeps them apart and "
+              "in range)", file=sys.stderr)
 
 
 def _run_sheet(a) -> int:
