@@ -240,9 +240,31 @@ def test_a_fuel_tank_whose_cloud_shows_one_dome_leaves_its_length_a_lower_bound(
     assert est.extra["open_sides"] == ["-z"] and est.extra["unmeasured"] == ("C",)
     off = FitConfig(open_ends=())
     assert "open_sides" not in fit_object(det, one, dome, EYE, off).extra
+    # the valve and lug_b both with depth measure C by their distance: no end is open
+    two = fit_object(det, _keep(lifted, 2, True), dome, EYE, FitConfig())
+    assert not isinstance(two, Skip) and "open_sides" not in two.extra, two
     # the map moves a frame that saw the valve end onto a longer fused C with that end kept
     from orbitsight.fit.sides import keep_seen_sides
 
     moved = keep_seen_sides("fuel_tank", np.eye(4), {"R": 0.2, "C": 0.1}, {"R": 0.2, "C": 0.5},
                             ["-z"])
     assert moved[2, 3] == pytest.approx(-0.2)  # the valve end, at C/2 + R, stays at 0.25
+
+
+def test_the_open_end_test_holds_at_the_catalogs_longest_tank():
+    """``_open_ends`` steps C to see which keypoints move with it: at C = 0.6, the
+    catalog's largest, that step must not leave the range (map60d's tank fitted at the
+    bound had stopped a run)."""
+    from orbitsight.catalog import get_template
+    from orbitsight.fit.joint import JointResult
+    from orbitsight.fit.object import _open_ends
+
+    tpl = get_template("fuel_tank")
+    params = {"R": 0.2, "C": 0.6}
+    best = JointResult(np.eye(4), params, 0.0, 0.0, 0.0, 0, True)
+    pts = np.array([[0.0, 0.1, -0.5], [0.1, 0.0, -0.45], [0.0, -0.1, -0.48]] * 10)
+    out = _open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
+                     with_depth=["bottom"])
+    assert out["open_sides"] == ["+z"] and out["unmeasured"] == ("C",)
+    assert _open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
+                      with_depth=["bottom", "lug_a"]) == {}

@@ -43,7 +43,7 @@ from orbitsight.fit.plate import (
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.rim import RimConfig, measure_rim, place_rim
-from orbitsight.fit.sides import lower_bounds
+from orbitsight.fit.sides import SIDE_PARAMS, lower_bounds
 from orbitsight.fit.size import (
     SizeConfig,
     cloud_param_mask,
@@ -251,10 +251,13 @@ class FitConfig:
     the refined points lie beyond ``band`` there.  A fuel tank seen from one end shows
     that end's dome, and a cylinder of its radius behind the dome hides behind it: the
     fit leaves C at whatever fits the dome (f2395402's tank 3 with stereo: C 0.00-0.04
-    against 0.53 in all 42 frames, placed 22-25 cm short), so C is a lower bound there.
+    against 0.53 in all 42 frames, placed 22-25 cm short), so C is a lower bound there;
+    not where two keypoints with depth measure C by their distance (the bottom and a
+    lug).
     Over the 104 kept map runs (offline, on the refined points ``orbitsight run`` keeps)
-    this flagged 147 of 1370 tank estimates, C off by 75 mm at the median against 6 mm
-    for the others, and 64 of the 83 more than 10 cm off."""
+    the rule without the pair exemption flagged 147 of 1370 tank estimates, C off by 75
+    mm at the median against 6 mm for the others, and 64 of the 83 more than 10 cm off
+    (docs/fitting.md section 7, *A fuel tank seen from one end*)."""
     part_border_px: int = 10
     """... and a fit that puts the keypoint within this of the image border, or outside
     the image, measured only the part in view (over the 82 map runs, dish fits with F
@@ -446,9 +449,10 @@ def fit_object(
     best, extra = _turn_by_view(tpl, best, extra, pts, view, cfg)
     used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
             if u]
+    depth_used = [tpl.keypoint_names[o] for o, u in zip(order, inliers, strict=True) if u]
     return _estimate(tpl, det, best, T_world_cam, index, int(inliers.sum()), bool(model_line),
                      rays_used=int(only.sum()),
-                     **_unevidenced(tpl, best, pts, used, cfg, extra, view))
+                     **_unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
 
 
 def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitConfig,
@@ -579,14 +583,15 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
 
 
 def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,
-                 extra: dict, view=None) -> dict:
+                 extra: dict, view=None, with_depth: list[str] | None = None) -> dict:
     """``extra`` with ``unmeasured`` naming the parameters of ``FitConfig.part_evidence``
     that nothing measured: their keypoint not among the ``used`` and too few of the
     refined points ``pts`` near where the fit puts it and off the template's z axis, or
     (``view``: depth, K, dist) that place within ``part_border_px`` of the image border
-    or outside it."""
+    or outside it; and the ends of ``FitConfig.open_ends`` nothing saw (``_open_ends``,
+    ``with_depth``: the keypoints used with depth)."""
     names = list(tpl.keypoint_names)
-    extra = _open_ends(tpl, best, pts, used, cfg, extra)
+    extra = _open_ends(tpl, best, pts, used, cfg, extra, with_depth)
     guessed = []
     for cls, param, kp, radius, least, off_axis in cfg.part_evidence:
         if cls != tpl.name or kp in used:
@@ -609,13 +614,22 @@ def _unevidenced(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: 
 
 
 def _open_ends(tpl, best: JointResult, pts: np.ndarray, used: list[str], cfg: FitConfig,
-               extra: dict) -> dict:
+               extra: dict, with_depth: list[str] | None = None) -> dict:
     """``extra`` with the ends of ``FitConfig.open_ends`` that nothing saw added to
-    ``open_sides``, and the parameter they bound to ``unmeasured``."""
+    ``open_sides``, and the parameter they bound to ``unmeasured``; none where two
+    keypoints ``with_depth`` measure that parameter by their distance along z (a tank's
+    bottom and a lug)."""
     spec = [(band, share) for cls, band, share in cfg.open_ends if cls == tpl.name]
     if not spec or len(pts) == 0:
         return extra
     band, share = spec[0]
+    if with_depth:
+        name = SIDE_PARAMS[tpl.name]["z"]
+        mid = tpl.default_params()  # mid-range: a step stays inside the catalog's range
+        moved = {**mid, name: mid[name] + 0.01}
+        slope = (tpl.keypoints_at(moved)[:, 2] - tpl.keypoints_at(mid)[:, 2]) / 0.01
+        if np.ptp(slope[np.isin(tpl.keypoint_names, with_depth)]) > 0.1:
+            return extra
     T = best.T_cam_obj
     z = (pts - T[:3, 3]) @ T[:3, 2]
     kz = tpl.keypoints_at(best.params)[:, 2]
@@ -941,6 +955,7 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         wrong.append(why)
         refused += [b.T_cam_obj, best.T_cam_obj]
     used = [name for name, u in zip(tpl.keypoint_names, valid_r, strict=True) if u]
+    depth_used = [name for name, u in zip(tpl.keypoint_names, valid, strict=True) if u]
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
                      rays_used=int(only.sum()),
-                     **_unevidenced(tpl, best, pts, used, cfg, extra, view))
+                     **_unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
