@@ -219,10 +219,10 @@ class Recording:
         """One line naming the frames ``left/`` lacks, and those ``depth/`` lacks, or None
         when there is no gap."""
         notes = []
-        for gone, what in ((self.missing_frames, "stepped over"),
-                           (self.frames_without_depth, "depth from stereo there")):
+        for folder, gone, what in (("left", self.missing_frames, "stepped over"),
+                                   ("depth", self.frames_without_depth,
+                                    "depth from stereo there")):
             if gone:
-                folder = "left" if what == "stepped over" else "depth"
                 shown = ", ".join(str(f) for f in gone[:8]) + (", ..." if len(gone) > 8 else "")
                 notes.append(f"{self.root / folder}: {len(gone)} of frames 0-{self.frames[-1]} "
                              f"missing ({shown}), {what}")
