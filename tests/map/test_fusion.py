@@ -173,6 +173,39 @@ def test_duplicate_tracks_never_seen_together_are_merged_at_output():
     assert o.observations == 4
 
 
+def test_a_handrail_seen_in_part_from_either_end_stays_one_track():
+    # f1294301d: a 0.88 m rail whose last estimate was its one end (0.41 m seen) gated
+    # the next frame by that part's size, 0.22 m, and its other end, 0.24 m off the
+    # track's centre, started a second track
+    T = S.pose([0.1, 0.2, 1.2], [0.3, -0.2, 0.1])
+    full = {"A": 0.88, "S": 0.07}
+    fusion = ObjectFusion()
+    ids = [fusion.update(f, [S.estimate("handrail", T, params=full)])[0] for f in range(5)]
+    for f, end in ((5, -1.0), (6, 1.0), (7, -1.0)):
+        Tf = T.copy()  # the seen end's half: its centre moved by half of what is hidden
+        Tf[:3, 3] += end * T[:3, 0] * 0.5 * (0.88 - 0.41)
+        e = S.estimate("handrail", Tf, params={"A": 0.41, "S": 0.07})
+        e.extra["open_sides"] = ("+x",) if end < 0 else ("-x",)
+        ids += fusion.update(f, [e])
+    assert len(set(ids)) == 1
+    (o,) = fusion.objects()
+    assert o.params["A"] == pytest.approx(0.88, abs=1e-6)
+    assert np.linalg.norm(o.T_world_obj[:3, 3] - T[:3, 3]) < 1e-6
+
+
+def test_two_handrails_of_different_length_never_seen_together_stay_two():
+    # f1794801: a 0.53 m rail 0.59 m from a wrongly placed 0.80 m one; merging within
+    # 1.5 gates of the longer one (0.63 m) would have taken it into the wrong one
+    fusion = ObjectFusion()
+    for f in range(10):
+        fusion.update(f, [S.estimate("handrail", S.pose([0, 0, 1.5]),
+                                     params={"A": 0.8, "S": 0.07})])
+    for f in range(10, 13):
+        fusion.update(f, [S.estimate("handrail", S.pose([0, 0.55, 1.7], [0, 0, 1.57]),
+                                     params={"A": 0.53, "S": 0.07})])
+    assert sorted(o.observations for o in fusion.objects()) == [3, 10]
+
+
 @pytest.mark.parametrize("bad", [np.zeros((0, 1))])
 def test_robust_mean_of_nothing_is_an_error(bad):
     with pytest.raises((ValueError, ZeroDivisionError, IndexError)):

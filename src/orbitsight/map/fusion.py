@@ -410,22 +410,40 @@ class ObjectFusion:
         self._ids = ids if ids is not None else itertools.count(1)
 
     def _gate(self, track: Track) -> float:
-        est = track.observations[-1]
+        """Association radius: from the track's fused size, not its last observation's,
+        which for a target seen in part is the part (f1294301d: a handrail's last
+        estimate 0.41 m of its 0.88 m gave a 0.22 m gate, and its next partial estimate,
+        0.25 m off the track, started a second track)."""
+        params = track.estimate(self.cfg).params
         return max(self.cfg.gate_min_m,
-                   self.cfg.gate_size_factor * object_diagonal(track.class_name, est.params))
+                   self.cfg.gate_size_factor * object_diagonal(track.class_name, params))
+
+    def _observation(self, frame: int, e: ObjectEstimate) -> Observation:
+        rng = max(float(np.linalg.norm(e.T_cam_obj[:3, 3])), 0.3)
+        return Observation(
+            frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
+            float(e.score) / rng ** self.cfg.range_power,
+            frozenset(e.extra.get("unmeasured", ())),
+            frozenset(e.extra.get("open_sides", ())))
 
     def cost_matrix(self, frame: int, estimates: list[ObjectEstimate]) -> np.ndarray:
-        """(E, T) association costs; _BIG outside the gate or across classes."""
+        """(E, T) association costs; _BIG outside the gate or across classes.  An
+        estimate's position is compared after it is rebased onto the track's fused
+        parameters (``Track._rebased``): a target seen in part has its centre in the
+        middle of the part, off the whole object's by half of what was not seen."""
         C = np.full((len(estimates), len(self.tracks)), _BIG)
+        obs = [self._observation(frame, e) for e in estimates]
         for j, tr in enumerate(self.tracks):
             if frame in tr.frames:
                 continue
             pos, gate = tr.predict(frame, self.cfg), self._gate(tr)
+            fused = tr.estimate(self.cfg).params
             ref = tr.observations[-1].params
             for i, e in enumerate(estimates):
                 if e.class_name != tr.class_name:
                     continue
-                d = float(np.linalg.norm(e.T_world_obj[:3, 3] - pos))
+                at = tr._rebased(obs[i], fused).T_world_obj[:3, 3]
+                d = float(np.linalg.norm(at - pos))
                 if d > gate:
                     continue
                 rel = np.mean([abs(e.params[k] - v) / max(abs(v), 1e-3) for k, v in ref.items()])
@@ -446,12 +464,7 @@ class ObjectFusion:
             else:
                 tr = Track(next(self._ids), e.class_name, e.category_id)
                 self.tracks.append(tr)
-            rng = max(float(np.linalg.norm(e.T_cam_obj[:3, 3])), 0.3)
-            tr.observations.append(Observation(
-                frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
-                float(e.score) / rng ** self.cfg.range_power,
-                frozenset(e.extra.get("unmeasured", ())),
-                frozenset(e.extra.get("open_sides", ()))))
+            tr.observations.append(self._observation(frame, e))
             out.append(tr.id)
         return out
 
@@ -465,7 +478,7 @@ class ObjectFusion:
             for k in kept:
                 if (k.class_name == tr.class_name and not (k.frames & tr.frames)
                         and np.linalg.norm(k.estimate(self.cfg).T_world_obj[:3, 3] - pos)
-                        < self.cfg.merge_gate_scale * self._gate(k)):
+                        < self.cfg.merge_gate_scale * min(self._gate(k), self._gate(tr))):
                     k.observations = sorted(k.observations + tr.observations,
                                             key=lambda o: o.frame)
                     break
