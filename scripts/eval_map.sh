@@ -172,11 +172,18 @@
 #   f2495502  seed 95502, 60 frames
 #   f2495503  seed 95503, 60 frames, one moving object
 # SET=fresh25: three more, fixed in the twenty-ninth session, after fresh24's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f2595NNN); develop nothing on them:
+# before any of these was generated, and run once at the thirtieth session's start on
+# the twenty-ninth's final code (commit 19d9a72; blocks map-f2595NNN); from then on they
+# are no longer held out:
 #   f2595601  seed 95601, 60 frames, one moving object
 #   f2595602  seed 95602, 60 frames
 #   f2595603  seed 95603, 60 frames, one moving object
+# SET=fresh26: three more, fixed in the thirtieth session, after fresh25's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f2695NNN); develop nothing on them:
+#   f2695701  seed 95701, 60 frames, one moving object
+#   f2695702  seed 95702, 60 frames
+#   f2695703  seed 95703, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -236,10 +243,12 @@ elif [ "$SET" = fresh24 ]; then
   RUNS=$'f2495501 95501 60 1\nf2495502 95502 60 0\nf2495503 95503 60 1'
 elif [ "$SET" = fresh25 ]; then
   RUNS=$'f2595601 95601 60 1\nf2595602 95602 60 0\nf2595603 95603 60 1'
+elif [ "$SET" = fresh26 ]; then
+  RUNS=$'f2695701 95701 60 1\nf2695702 95702 60 0\nf2695703 95703 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24 or fresh25, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25 or fresh26, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
