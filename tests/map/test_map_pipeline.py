@@ -195,6 +195,43 @@ def test_map_totals_reads_the_checks_of_eval_reports(mapped, tmp_path, capsys, m
     assert "x_eval.txt: no map table" in capsys.readouterr().err
 
 
+def test_fusion_replay_of_frames_jsonl_gives_the_runs_map_objects(mapped, tmp_path, capsys):
+    """scripts/fusion_replay.py screens fusion changes by feeding a run's frames.jsonl to
+    ObjectFusion again: the replay must give the map objects the run wrote, and a
+    fusion that associates differently must show as a differing run."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "scripts" / "fusion_replay.py"
+    spec = importlib.util.spec_from_file_location("fusion_replay", path)
+    replay = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(replay)
+
+    _, out = mapped
+    fusion, parts = replay.replay(out)
+    scene = json.loads((out / "scene.json").read_text())
+    got = sorted((o.class_name, o.observations, *np.round(o.T_world_obj[:3, 3], 4))
+                 for o in fusion.objects())
+    want = sorted((o["class"], o["observations"], *np.round(np.asarray(o["T_world_obj"])[:3, 3], 4))
+                  for o in scene["objects"])
+    assert got == want and len(got) >= 1
+    n = sum(len(f["objects"]) for f in read_frames_jsonl(out / "frames.jsonl"))
+    assert len(parts["tracks"]) == len(parts["objects"]) == n
+
+    assert replay.main([str(out)]) == 0
+    (tmp_path / "a.json").write_text(capsys.readouterr().out)
+    _, apart = replay.replay(out, replace(replay.FusionConfig(), gate_min_m=1e-6,
+                                          gate_size_factor=1e-6, merge_duplicates=False))
+    assert apart["tracks"] != parts["tracks"]  # every estimate its own track
+    (tmp_path / "b.json").write_text(json.dumps({str(out): apart}))
+    assert replay.main(["--compare", str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
+    assert capsys.readouterr().out == ""
+    assert replay.main(["--compare", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    assert capsys.readouterr().out == f"{out}: tracks and objects differ\n"
+    assert replay.main([str(tmp_path)]) == 1
+    assert "frames.jsonl: no such file" in capsys.readouterr().err
+
+
 def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(mapped):
     """The analysis scripts' join (scripts/measured_by_track.py, param_by_keypoint.py):
     every placed object of the oracle run, with the true target its detection came
