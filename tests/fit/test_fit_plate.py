@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scenes as S
@@ -146,6 +148,33 @@ def test_keep_seen_sides_moves_the_origin_towards_the_open_side():
     assert T[0, 3] == pytest.approx(0.2)
     T = keep_seen_sides("solar_panel", EYE, old, new, ("-x", "+x"))
     assert T[0, 3] == 0.0
+
+
+def test_keep_seen_sides_grow_only_never_shrinks_from_the_open_side():
+    old = {"L": 1.2, "W": 0.7}
+    T = keep_seen_sides("solar_panel", EYE, old, {"L": 1.0, "W": 0.7}, ("+x",), grow_only=True)
+    assert T[0, 3] == 0.0
+    T = keep_seen_sides("solar_panel", EYE, old, {"L": 1.4, "W": 0.7}, ("+x",), grow_only=True)
+    assert T[0, 3] == pytest.approx(0.1)
+
+
+def test_the_map_does_not_pull_a_partly_seen_panel_back_onto_a_shorter_fused_length():
+    """f1995003d: the frames that measured the panel whole gave L 1.35 (true 1.40), the
+    frames that saw its -x end (x = -0.70) saw 1.43 m of it: shrinking those onto 1.35
+    from their open side would move their centres 4 cm back."""
+    track = Track(1, "solar_panel", 2)
+    for f in range(12):
+        track.observations.append(_obs(f, 1.35, 0.0))
+    for f in range(12, 17):
+        track.observations.append(_obs(f, 1.43, -0.70 + 1.43 / 2, ("+x",)))
+    cfg = FusionConfig()
+    m = track.estimate(cfg)
+    assert m.params["L"] == pytest.approx(1.35)
+    for o in track.observations[12:]:
+        assert track._rebased(o, m.params, cfg).T_world_obj[0, 3] == pytest.approx(0.015)
+    shrink = replace(cfg, grow_only_sides=())
+    moved = track._rebased(track.observations[-1], m.params, shrink)
+    assert moved.T_world_obj[0, 3] == pytest.approx(-0.025)
 
 
 def test_the_map_keeps_a_partly_seen_panels_seen_side_and_its_largest_extent():

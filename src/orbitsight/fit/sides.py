@@ -31,15 +31,17 @@ def lower_bounds(class_name: str, open_sides) -> frozenset[str]:
 
 
 def keep_seen_sides(class_name: str, T_obj: np.ndarray, params: dict[str, float],
-                    new: dict[str, float], open_sides) -> np.ndarray:
+                    new: dict[str, float], open_sides, grow_only: bool = False) -> np.ndarray:
     """(4, 4) ``T_obj`` (target to any frame) with its sides' parameters changed from
     ``params`` to ``new`` and the sides seen kept where they were: along an axis with
     one open side the origin moves towards it by half the change; with both open (or
-    none) it stays."""
+    none) it stays.  ``grow_only``: a change that would shrink the target from its
+    open side (``new`` below the extent seen) leaves the origin where it is."""
     T = np.array(T_obj, np.float64, copy=True)
     for axis, name in SIDE_PARAMS.get(class_name, {}).items():
         j = "xyz".index(axis)
         lo, hi = f"-{axis}" in open_sides, f"+{axis}" in open_sides
-        if lo != hi:
-            T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * (new[name] - params[name])
+        change = new[name] - params[name]
+        if lo != hi and not (grow_only and change < 0):
+            T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * change
     return T

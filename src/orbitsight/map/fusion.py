@@ -109,6 +109,17 @@ class FusionConfig:
     """A parameter that is a lower bound in some observations (a plate's side out of
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
     least this quantile of those bounds."""
+    grow_only_sides: tuple[str, ...] = ("solar_panel",)
+    """Classes whose observations seen in part are moved onto the fused parameters only
+    where those are larger than the extent seen (``fit.sides.keep_seen_sides``'s
+    ``grow_only``): a fused length below it would shrink the panel from its open side
+    and pull its centre back.  f1995003d's moving panel, seen in part in its last 12
+    frames at L 1.42-1.44 (true 1.40) while the frames that measured it gave 1.35, was
+    fused 87 mm off that way, 52 mm without.  Replayed over the 116 map runs
+    (``scripts/fusion_replay.py``), fused panel positions moved in 22 map objects, 18
+    nearer their targets (median over all fused panels 26.7 -> 23.7 mm); fuel tanks,
+    whose open-end extents overshoot more, got worse in 6 of 8 the same way (f1494501's
+    4.3 -> 8.3 mm) and are left out (docs/map.md, *Fusion*)."""
 
 
 @dataclass(frozen=True)
@@ -321,7 +332,7 @@ class Track:
         p_mean, p_std = self._params(names, cfg)
         fused = dict(zip(names, map(float, p_mean), strict=True))
         last = self.observations[-1].frame
-        obs = [self._rebased(o, fused) for o in self.observations
+        obs = [self._rebased(o, fused, cfg) for o in self.observations
                if mot is None or last - o.frame <= 3 * cfg.carry_frames]
         w = np.array([o.weight for o in obs])
         if mot is not None:
@@ -383,16 +394,19 @@ class Track:
                 mean[j] = least
         return mean, std
 
-    def _rebased(self, o: Observation, params: dict[str, float]) -> Observation:
+    def _rebased(self, o: Observation, params: dict[str, float],
+                 cfg: FusionConfig) -> Observation:
         """``o`` at the fused parameters with the part it saw kept where it saw it: a
         mounted class's bar (a handrail's) stays, its origin moves onto the fused height
         (by that height's error for a frame that measured it, by the fit's guess less
         the fused height for one that did not: ``Observation.unmeasured``); the sides of
         a target seen in part stay where they were seen (``Observation.open_sides``,
-        ``fit.sides.keep_seen_sides``)."""
+        ``fit.sides.keep_seen_sides``; for ``cfg.grow_only_sides`` only where the fused
+        size is larger than the part seen)."""
         T = o.T_world_obj
         if o.open_sides:
-            T = keep_seen_sides(self.class_name, T, o.params, params, o.open_sides)
+            T = keep_seen_sides(self.class_name, T, o.params, params, o.open_sides,
+                                grow_only=self.class_name in cfg.grow_only_sides)
         spec = SUPPORT_PARAM.get(self.class_name)
         if spec is not None:
             T = keep_seen_part(self.class_name, T, o.params[spec.param], params[spec.param])
@@ -442,7 +456,7 @@ class ObjectFusion:
             for i, e in enumerate(estimates):
                 if e.class_name != tr.class_name:
                     continue
-                at = tr._rebased(obs[i], fused).T_world_obj[:3, 3]
+                at = tr._rebased(obs[i], fused, self.cfg).T_world_obj[:3, 3]
                 d = float(np.linalg.norm(at - pos))
                 if d > gate:
                     continue
