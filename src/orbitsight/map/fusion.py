@@ -48,7 +48,8 @@ class FusionConfig:
     min_observations: int = 2
     """Tracks seen in fewer frames do not enter the output map."""
     gate_size_factor: float = 0.5
-    """Association gate radius as a multiple of the object's bounding-box diagonal."""
+    """Association gate radius as a multiple of the bounding-box diagonal of the
+    track's fused model (``ObjectFusion._gate``)."""
     gate_min_m: float = 0.10
     """Smallest association gate radius, metres."""
     param_cost_weight: float = 0.5
@@ -86,7 +87,8 @@ class FusionConfig:
     """At output, merge same-class tracks closer than ``merge_gate_scale`` gates that
     were never seen in the same frame (a track split by a bad early estimate)."""
     merge_gate_scale: float = 1.5
-    """Merge radius as a multiple of the association gate."""
+    """Merge radius as a multiple of the association gate of the smaller of the two
+    tracks (``ObjectFusion._merged``)."""
     min_measured: int = 10
     """A parameter that some observations did not measure (``Observation.unmeasured``)
     is the mean of those that did when there are at least this many, else of all: a
