@@ -447,8 +447,11 @@ class ObjectFusion:
         estimate's position is compared after it is rebased onto the track's fused
         parameters (``Track._rebased``): a target seen in part has its centre in the
         middle of the part, off the whole object's by half of what was not seen."""
+        return self._costs(frame, estimates, [self._observation(frame, e) for e in estimates])
+
+    def _costs(self, frame: int, estimates: list[ObjectEstimate],
+               obs: list[Observation]) -> np.ndarray:
         C = np.full((len(estimates), len(self.tracks)), _BIG)
-        obs = [self._observation(frame, e) for e in estimates]
         for j, tr in enumerate(self.tracks):
             if frame in tr.frames:
                 continue
@@ -468,7 +471,8 @@ class ObjectFusion:
 
     def update(self, frame: int, estimates: list[ObjectEstimate]) -> list[int]:
         """Fuse one frame's estimates; returns the track id each estimate went to."""
-        C = self.cost_matrix(frame, estimates)
+        obs = [self._observation(frame, e) for e in estimates]
+        C = self._costs(frame, estimates, obs)
         assigned: dict[int, int] = {}
         if C.size:
             rows, cols = linear_sum_assignment(C)
@@ -480,7 +484,7 @@ class ObjectFusion:
             else:
                 tr = Track(next(self._ids), e.class_name, e.category_id)
                 self.tracks.append(tr)
-            tr.observations.append(self._observation(frame, e))
+            tr.observations.append(obs[i])
             out.append(tr.id)
         return out
 
