@@ -179,11 +179,17 @@
 #   f2595602  seed 95602, 60 frames
 #   f2595603  seed 95603, 60 frames, one moving object
 # SET=fresh26: three more, fixed in the thirtieth session, after fresh25's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f2695NNN); develop nothing on them:
+# before any of these was generated, run once at the start of the thirty-first session
+# on the thirtieth's final code b35403b (blocks map-f2695NNN; development data since):
 #   f2695701  seed 95701, 60 frames, one moving object
 #   f2695702  seed 95702, 60 frames
 #   f2695703  seed 95703, 60 frames, one moving object
+# SET=fresh27: three more, fixed in the thirty-first session, after fresh26's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f2795NNN); develop nothing on them:
+#   f2795801  seed 95801, 60 frames, one moving object
+#   f2795802  seed 95802, 60 frames
+#   f2795803  seed 95803, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -245,10 +251,12 @@ elif [ "$SET" = fresh25 ]; then
   RUNS=$'f2595601 95601 60 1\nf2595602 95602 60 0\nf2595603 95603 60 1'
 elif [ "$SET" = fresh26 ]; then
   RUNS=$'f2695701 95701 60 1\nf2695702 95702 60 0\nf2695703 95703 60 1'
+elif [ "$SET" = fresh27 ]; then
+  RUNS=$'f2795801 95801 60 1\nf2795802 95802 60 0\nf2795803 95803 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25 or fresh26, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26 or fresh27, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
