@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.fit import Skip, fit_object
-from orbitsight.fit.plate import face_from_colour
+from orbitsight.fit.plate import Outline, face_from_colour, place_plate
 from orbitsight.fit.sides import keep_seen_sides
 from orbitsight.map.fusion import FusionConfig, Observation, Track
 from orbitsight.refine import lift_keypoints, refine_mask
@@ -117,6 +117,45 @@ def test_a_panel_cut_by_the_border_leaves_its_side_open_and_its_length_a_lower_b
     end = t + R[:, 0] * est.params["L"] / 2
     true_end = T[:3, 3] + T[:3, 0] * PARAMS["L"] / 2
     assert np.linalg.norm(end - true_end) < 0.02
+
+
+def _plane_points(uv: dict[str, tuple[float, float]]) -> np.ndarray:
+    """(6, 3) keypoints on the plane z = 2 m (the panel's axes along camera x and y),
+    NaN rows for those not in ``uv``."""
+    out = np.full((6, 3), np.nan)
+    for name, (a, b) in uv.items():
+        out[NAMES.index(name)] = (a, b, 2.0)
+    return out
+
+
+def test_a_seen_corner_closes_an_open_side_where_it_is_not_where_the_outline_ends():
+    """The outline of a 1.2 x 0.7 m panel whose +y side is open and runs 3 cm past the
+    panel (a mask bled over it), its two +y corners seen: the side is where they are.
+    Short of a side by less than 6 cm, a corner used to leave the side at the outline."""
+    L, W, over = PARAMS["L"], PARAMS["W"], 0.04
+    outline = Outline(origin=np.array([0.0, 0.0, 2.0]), normal=np.array([0.0, 0.0, -1.0]),
+                      axes=np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]),
+                      lo=np.array([-L / 2 - over, -W / 2]),
+                      hi=np.array([L / 2, W / 2 + 0.03]),
+                      closed=np.array([[True, True], [True, False]]), straight=1.0)
+    # the cell face to the camera (-z), so the panel's x, y are the outline's a, b: the
+    # +y corners lie at b = W / 2, camera y = -W / 2
+    kp = _plane_points({"f01": (-L / 2, -W / 2), "f11": (L / 2, -W / 2)})
+    placed = place_plate("solar_panel", outline, kp, "cell")
+    assert not isinstance(placed, str), placed
+    assert placed.open_sides == () and abs(placed.params["W"] - W) < 1e-6, placed
+    assert abs(placed.params["L"] - L) < 1e-6
+    assert np.allclose(placed.t[:2], 0.0, atol=1e-6), placed.t
+    # the hinge's ends, 2 cm past the -x side, close an open -x side whose outline runs
+    # 1 cm past the hinge 2 cm in from them (it used to stay at the outline, L 1.25)
+    outline = outline._replace(lo=np.array([-L / 2 - over - 0.01, -W / 2]),
+                               hi=np.array([L / 2, W / 2]),
+                               closed=np.array([[False, True], [True, True]]))
+    kp = _plane_points({"hinge_a": (-L / 2 - 0.02, 0.4 * W),
+                        "hinge_b": (-L / 2 - 0.02, -0.4 * W), "f11": (L / 2, -W / 2)})
+    placed = place_plate("solar_panel", outline, kp, "cell")
+    assert not isinstance(placed, str), placed
+    assert abs(placed.params["L"] - L) < 1e-6, placed.params
 
 
 def test_no_keypoint_seen_is_a_stated_skip():

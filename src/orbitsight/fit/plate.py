@@ -383,8 +383,10 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
                    shut: np.ndarray, cfg: PlateConfig):
     """(cost, sides, shut): the summed distance of the seen keypoints' in-plane (m, 2)
     positions ``q`` from where the sides put them (inf when one is farther than
-    ``corner_max_m``); a keypoint tied to an open side may lie past it, and then closes
-    it there."""
+    ``corner_max_m``); a keypoint tied to an open side closes it where the keypoint puts
+    it, past the extent seen or short of it by up to ``corner_max_m``: an open side's
+    outline is not the panel's own edge, and where the corner is seen the side ends
+    there (a mask bled over a side, f2695703d's panel 1, puts its outline 2-4 cm out)."""
     sides, shut = sides.copy(), shut.copy()
     total = 0.0
     for i in range(len(q)):
@@ -398,9 +400,8 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
                 k = int(tie > 0)
                 if not shut[j, k]:
                     past = e * tie >= -cfg.corner_max_m  # beyond, or near, the extent seen
-                    if past:  # the corner closes the side, at least where it lies
-                        pick = max if k else min
-                        sides[j, k] = pick(sides[j, k], q[i, j])
+                    if past:  # the corner closes the side where it puts it
+                        sides[j, k] = q[i, j] - rest[i, j]
                         shut[j, k] = True
                         e = 0.0
             elif abs(tie) > 1e-6 and not shut[j].all():
