@@ -113,3 +113,16 @@ def test_run_names_the_frames_a_recording_lacks_and_steps_over_them(run, tmp_pat
     err = capsys.readouterr().err
     assert f"orbitsight: note: {gap / 'left'}: 1 of frames 0-1 missing (0), stepped over" in err
     assert [f["frame"] for f in read_frames_jsonl(tmp_path / "res" / "frames.jsonl")] == [1]
+
+
+def test_run_every_kth_frame_processes_those_only(run, tmp_path, capsys):
+    from orbitsight.cli import main
+
+    rec, _ = run
+    assert main(["run", str(rec), "--out", str(tmp_path / "res"), "--detector", "oracle",
+                 "--no-map", "--every", "2", "--quiet"]) == 0
+    assert [f["frame"] for f in read_frames_jsonl(tmp_path / "res" / "frames.jsonl")] == [0]
+    assert main(["run", str(rec), "--out", str(tmp_path / "bad"), "--detector", "oracle",
+                 "--every", "0", "--quiet"]) == 2
+    assert "--every must be 1 or more, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

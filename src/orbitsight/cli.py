@@ -196,8 +196,17 @@ def _detector(a, recording: Path):
     return NetworkDetector(a.model)
 
 
-def _frames_arg(a) -> list[int] | None:
-    return None if a.max_frames is None else list(range(a.max_frames))
+def _frames_arg(a, recording: Path) -> list[int] | None:
+    """The frames ``run`` processes: the first ``--max-frames``, every ``--every``-th."""
+    if a.max_frames is None and a.every == 1:
+        return None
+    if a.max_frames is not None:
+        frames = list(range(a.max_frames))
+    else:
+        from orbitsight.io.recording import Recording
+
+        frames = Recording(recording).frames
+    return list(frames)[:: a.every]
 
 
 def _run_run(a) -> int:
@@ -205,6 +214,8 @@ def _run_run(a) -> int:
     from orbitsight.map import MapConfig
     from orbitsight.pipeline import PipelineConfig, run_recording
 
+    if a.every < 1:
+        raise OrbitsightError(f"--every must be 1 or more, got {a.every}")
     map_cfg = None if a.no_map else MapConfig(voxel_map=not a.no_voxel)
     fit = {"classes": FitConfig(), "all": FitConfig(cloud_only=True, cloud_only_sensor=True),
            "off": FitConfig(cloud_only=False, cloud_only_sensor=False)}[a.cloud_fit]
@@ -218,7 +229,7 @@ def _run_run(a) -> int:
     for rec, out in pairs:
         if detector is None or a.detector == "oracle":  # the network loads once
             detector = _detector(a, rec)
-        print(run_recording(rec, out, detector, cfg, frames=_frames_arg(a),
+        print(run_recording(rec, out, detector, cfg, frames=_frames_arg(a, rec),
                             progress=not a.quiet, lod=a.lod))
     return 0
 
@@ -368,6 +379,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "its cloud shows its face), for all classes, or skip them")
     p.add_argument("--stereo", choices=["default", "fast"], default="default", help=STEREO_HELP)
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
+    p.add_argument("--every", type=int, default=1, metavar="K",
+                   help="process every K-th frame only (default 1: all): a quick screen "
+                   "of a change to stages 1-4 with --no-map and `orbitsight eval`; the map "
+                   "sees the frames K apart")
     p.add_argument("--lod", type=int, choices=[0, 1, 2], default=2,
                    help="level of detail of the exported map's models (default 2)")
     p.add_argument("--no-map", action="store_true",
