@@ -386,7 +386,7 @@ def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np
     ``corner_max_m``); a keypoint tied to an open side closes it where the keypoint puts
     it, past the extent seen or short of it by up to ``corner_max_m``: an open side's
     outline is not the panel's own edge, and where the corner is seen the side ends
-    there (a mask bled over a side, f2695703d's panel 1, puts its outline 2-4 cm out)."""
+    there (f2695703d's panel 1: the degraded mask puts that outline 0.4-3.3 cm out)."""
     sides, shut = sides.copy(), shut.copy()
     total = 0.0
     for i in range(len(q)):
