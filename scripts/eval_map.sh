@@ -191,11 +191,18 @@
 #   f2795802  seed 95802, 60 frames
 #   f2795803  seed 95803, 60 frames, one moving object
 # SET=fresh28: three more, fixed in the thirty-first session, after fresh27's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f2895NNN); develop nothing on them:
+# before any of these was generated, run once at the thirty-second session's start on
+# the thirty-first's final code 730e777 (blocks map-f2895NNN; development data since):
 #   f2895901  seed 95901, 60 frames, one moving object
 #   f2895902  seed 95902, 60 frames
 #   f2895903  seed 95903, 60 frames, one moving object
+# SET=fresh29: three more, fixed in the thirty-second session, after fresh28's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f2996NNN; seeds 96001-96003 are the network bench's, so 961NN); develop
+# nothing on them:
+#   f2996101  seed 96101, 60 frames, one moving object
+#   f2996102  seed 96102, 60 frames
+#   f2996103  seed 96103, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -261,10 +268,12 @@ elif [ "$SET" = fresh27 ]; then
   RUNS=$'f2795801 95801 60 1\nf2795802 95802 60 0\nf2795803 95803 60 1'
 elif [ "$SET" = fresh28 ]; then
   RUNS=$'f2895901 95901 60 1\nf2895902 95902 60 0\nf2895903 95903 60 1'
+elif [ "$SET" = fresh29 ]; then
+  RUNS=$'f2996101 96101 60 1\nf2996102 96102 60 0\nf2996103 96103 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27 or fresh28, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28 or fresh29, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
