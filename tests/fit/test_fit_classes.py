@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scenes as S
 
-from orbitsight.fit import Skip, fit_object
+from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.refine import lift_keypoints, refine_mask
 
 ROT_DEG, T_REL, PARAM_REL = 2.0, 0.01, 0.05
@@ -27,23 +27,26 @@ KNOWN = {
 }
 
 
-def _fit(cls, seed):
+def _fit(cls, seed, cfg: FitConfig | None = None):
+    """``fit_object`` on the seed's scene; with ``cfg`` also given the frame's depth and
+    camera, as ``orbitsight run`` gives them."""
     fr, params, T = S.scene(cls, seed)
     rng = np.random.default_rng(100 + seed)
     det = S.detection(fr, rng, kp_sigma=2.0, mask_mode="bleed")
     depth = S.depth_frame(fr.depth_left)
     lifted = lift_keypoints(det, depth)
     refined = refine_mask(det, depth, lifted)
-    return fr, fit_object(det, lifted, refined, T_WORLD_CAM, index=7)
+    if cfg is None:
+        return fr, fit_object(det, lifted, refined, T_WORLD_CAM, index=7)
+    return fr, fit_object(det, lifted, refined, T_WORLD_CAM, cfg, index=7, depth=depth,
+                          K=S.RIG.K_left, dist=S.RIG.dist_left)
 
 
 CASES = [pytest.param(c, s, marks=pytest.mark.xfail(reason=KNOWN[(c, s)], strict=True))
          if (c, s) in KNOWN else (c, s) for c in S.CLASSES for s in (0, 1)]
 
 
-@pytest.mark.parametrize(("cls", "seed"), CASES)
-def test_pose_and_size(cls, seed):
-    fr, est = _fit(cls, seed)
+def _check(fr, est, cls):
     assert not isinstance(est, Skip), est.reason
     truth = fr.targets[0]
     rot = S.rotation_error_deg(cls, est.T_cam_obj[:3, :3], truth.T_cam_obj[:3, :3])
@@ -56,6 +59,22 @@ def test_pose_and_size(cls, seed):
     assert t_rel < T_REL, f"translation error {100 * t_rel:.2f} % of {dist:.2f} m"
     worst = max(p_rel, key=p_rel.get)
     assert p_rel[worst] < PARAM_REL, f"{worst} off by {100 * p_rel[worst]:.1f} %"
+
+
+@pytest.mark.parametrize(("cls", "seed"), CASES)
+def test_pose_and_size(cls, seed):
+    fr, est = _fit(cls, seed)
+    _check(fr, est, cls)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_panels_thickness_with_sensor_depth_comes_from_its_edge_faces(seed):
+    """The two panel cases ``test_pose_and_size`` misses on T, with the frame's depth and
+    the sensor configuration (``FitConfig.plate_thickness_sensor``): T measured from the
+    edge faces (``fit.plate.measure_thickness``), every target met."""
+    fr, est = _fit("solar_panel", seed, FitConfig().for_depth("sensor"))
+    assert not est.extra.get("outline")  # the keypoint fit, its T measured after it
+    _check(fr, est, "solar_panel")
 
 
 @pytest.mark.parametrize("cls", ["oru_box", "fuel_tank", "grapple_fixture", "antenna_dish"])

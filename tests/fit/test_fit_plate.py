@@ -11,7 +11,7 @@ import scenes as S
 from scipy.spatial.transform import Rotation
 
 from orbitsight.errors import OrbitsightError
-from orbitsight.fit import Skip, fit_object
+from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.plate import Outline, face_from_colour, place_plate
 from orbitsight.fit.sides import keep_seen_sides
 from orbitsight.map.fusion import FusionConfig, Observation, Track
@@ -34,18 +34,20 @@ def _pose(shift=(0.0, 0.0), tilt_deg=30.0, spin_deg=20.0, flip=False) -> np.ndar
     return T
 
 
-def _fit(T: np.ndarray, keep: tuple[str, ...], *, colour: bool = True, params=PARAMS):
+def _fit(T: np.ndarray, keep: tuple[str, ...], *, colour: bool = True, params=PARAMS,
+         cfg: FitConfig | None = None, mask_mode: str = "clean", mask_px: int = 3):
     """fit_object on the rendered panel seen with only the keypoints ``keep`` (the first
-    with depth, the others as rays), exact depth, a clean mask."""
+    with depth, the others as rays), exact depth, a clean mask (or ``mask_mode``'s)."""
     fr = S.render("solar_panel", params, T)
     det = S.detection_seeing(fr, keep)
+    det = replace(det, mask=S.degrade_mask(det.mask, mask_mode, px=mask_px))
     depth = S.depth_frame(fr.depth_left)
     lifted = lift_keypoints(det, depth)
     valid = lifted.valid & np.isin(np.arange(6), [NAMES.index(keep[0])])  # one with depth
     lifted = type(lifted)(np.where(valid[:, None], lifted.points_cam, np.nan), valid,
                           np.where(valid, lifted.weight, 0.0), lifted.rays, lifted.presence)
     refined = refine_mask(det, depth, lifted)
-    return fit_object(det, lifted, refined, EYE, depth=depth, K=S.RIG.K_left,
+    return fit_object(det, lifted, refined, EYE, cfg or FitConfig(), depth=depth, K=S.RIG.K_left,
                       dist=S.RIG.dist_left, image=fr.left_rgb if colour else None)
 
 
@@ -74,6 +76,30 @@ def test_a_panel_seen_whole_with_one_corner_is_placed_and_measured():
     rot, trans = _errors(est, T)
     assert rot < 1.5 and trans < 0.02, (rot, trans)
     assert abs(est.params["L"] - PARAMS["L"]) < 0.03 and abs(est.params["W"] - PARAMS["W"]) < 0.03
+
+
+@pytest.mark.parametrize("thick, flip, mask_mode", [(0.022, False, "clean"),
+                                                    (0.045, False, "erode"),
+                                                    (0.03, True, "dilate")])
+def test_with_sensor_depth_an_outline_fit_measures_the_thickness_from_the_edge_faces(
+        thick, flip, mask_mode):
+    T = _pose(flip=flip)
+    params = {**PARAMS, "T": thick}
+    est = _fit(T, ("f11",) if not flip else ("f10",), params=params,
+               cfg=FitConfig().for_depth("sensor"), mask_mode=mask_mode)
+    assert not isinstance(est, Skip), est
+    assert est.extra["outline"]
+    assert abs(est.params["T"] - thick) < 0.002, est.params
+    assert "T" not in est.extra.get("unmeasured", ())
+    rot, trans = _errors(est, T)
+    assert rot < 1.5 and trans < 0.02, (rot, trans)
+
+
+def test_with_stereo_depth_the_thickness_is_the_catalogs_middle_and_named_unmeasured():
+    est = _fit(_pose(), ("f11",), params={**PARAMS, "T": 0.022},
+               cfg=FitConfig().for_depth("stereo"))
+    assert not isinstance(est, Skip), est
+    assert est.params["T"] == pytest.approx(0.035) and "T" in est.extra["unmeasured"]
 
 
 def test_a_panel_seen_from_behind_is_turned_by_its_colour():

@@ -37,6 +37,7 @@ from orbitsight.fit.plate import (
     PlateConfig,
     face_from_colour,
     measure_outline,
+    measure_thickness,
     on_border,
     place_plate,
     plane_crossings,
@@ -308,6 +309,12 @@ class FitConfig:
     recording, but on the held-out sets a box whose cloud took in points of the
     surface behind it grew its H by 15 cm in every frame (f293303d, 4.5 -> 49.8 mm),
     where its 8 keypoints had held it; so it is not the default."""
+    plate_thickness_sensor: bool = True
+    """``PlateConfig.thickness`` with sensor depth: a plate placed from its outline has
+    its thickness measured from its edge faces (``fit.plate.measure_thickness``), not
+    left at the catalog's middle (a solar panel's T, 2-5 cm, was 3.5 cm in every
+    outline fit: f2895901d's panel, 2.3 cm thick, was 18 % off in its parameters for it
+    alone)."""
 
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""
@@ -315,7 +322,8 @@ class FitConfig:
         if source == "sensor" and self.cloud_only_sensor is not None:
             cfg = replace(cfg, cloud_only=self.cloud_only_sensor)
         if source == "sensor":
-            cfg = replace(cfg, keypoint_weights=self.keypoint_weights_sensor)
+            cfg = replace(cfg, keypoint_weights=self.keypoint_weights_sensor,
+                          plate=replace(cfg.plate, thickness=self.plate_thickness_sensor))
         if source == "stereo":
             cfg = replace(cfg, bar_min_depth=self.bar_min_depth_stereo)
         if source == "stereo" and cfg.support is not None:
@@ -447,6 +455,8 @@ def fit_object(
     base = _base_seen(tpl, order, inliers)
     best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
     best, extra = _turn_by_view(tpl, best, extra, pts, view, cfg)
+    if tpl.name in cfg.plate.classes:  # a plate's T: its edge faces, not the fit's pull
+        best = _fitted_thickness(tpl, best, refined, det, pts, view, cfg)
     used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
             if u]
     depth_used = [tpl.keypoint_names[o] for o, u in zip(order, inliers, strict=True) if u]
@@ -479,12 +489,50 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
         return Skip(f"{few}, and the outline fit: {placed}", index)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = placed.R, placed.t
-    best = _measured(tpl, T, placed.params, pts, cfg)
+    T, params, measured = _thickness(tpl, T, placed.params, outline.normal, mask, view, cfg)
+    unmeasured = placed.unmeasured if measured else (*placed.unmeasured, "T")
+    best = _measured(tpl, T, params, pts, cfg)
     if best.median_abs_sdf_m > cfg.max_median_m:
         return Skip(f"{few}, and the outline fit {_off_cloud(best, cfg)}", index)
     return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
                      rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
-                     unmeasured=placed.unmeasured, face=placed.face)
+                     unmeasured=unmeasured, face=placed.face)
+
+
+def _thickness(tpl, T: np.ndarray, params: dict[str, float], toward: np.ndarray,
+               mask: np.ndarray, view, cfg: FitConfig) -> tuple[np.ndarray, dict, bool]:
+    """(T_cam_obj, params, measured): a plate's thickness T measured from its edge faces
+    (``fit.plate.measure_thickness``, where ``PlateConfig.thickness`` is on), the face
+    seen (normal ``toward`` the camera) kept where it is; as given where not measured."""
+    if not cfg.plate.thickness or "T" not in params or view is None:
+        return T, params, False
+    depth, K, dist = view
+    th = measure_thickness(tpl.name, T[:3, :3], T[:3, 3], params, toward, mask, depth, K,
+                           dist, cfg.plate)
+    if th is None:
+        return T, params, False
+    T = T.copy()
+    T[:3, 3] = T[:3, 3] + 0.5 * (params["T"] - th) * np.asarray(toward, np.float64)
+    return T, {**params, "T": th}, True
+
+
+def _fitted_thickness(tpl, best: JointResult, refined, det, pts: np.ndarray, view,
+                      cfg: FitConfig) -> JointResult:
+    """``best`` (a plate's keypoint fit) with its thickness measured from the edge faces
+    (``_thickness``) where they measure it: the keypoints, all on the cell face or the
+    hinge's axis, hardly fix it (T 21-45 mm over f2895902d's fits of a 28-mm panel)."""
+    T = best.T_cam_obj
+    z = T[:3, 2]
+    toward = z if z @ T[:3, 3] < 0 else -z
+    mask = np.asarray(refined.mask, bool)
+    if not mask.any():
+        mask = np.asarray(det.mask, bool)
+    T, params, measured = _thickness(tpl, T, best.params, toward, mask, view, cfg)
+    if not measured:
+        return best
+    m = _measured(tpl, T, params, pts, cfg)
+    return replace(best, T_cam_obj=T, params=params, rms_sdf_m=m.rms_sdf_m,
+                   median_abs_sdf_m=m.median_abs_sdf_m)
 
 
 def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cfg: FitConfig,

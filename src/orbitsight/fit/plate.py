@@ -98,6 +98,49 @@ class PlateConfig:
     """... at most this: its back (between the two, and on a grey image, no cue)."""
     min_colour: float = 12.0
     """A face whose median blue and red are both darker than this gives no cue."""
+    thickness: bool = False
+    """Measure the plate's thickness (``measure_thickness``) from the depth of its edge
+    faces; ``FitConfig.for_depth`` turns it on for sensor depth.  Stereo's depth on the
+    face scatters by more than a panel is thick (f2895901's panel, 23 mm: 0.03-0.06 m
+    came out), so there it stays the catalog's middle, named unmeasured."""
+    thickness_grow_px: int = 8
+    """The edge faces are sought in the mask grown by this many pixels (a degraded mask
+    is eroded or shifted by up to 3 px) ..."""
+    thickness_margin_m: float = 0.02
+    """... whose points lie, along the plate, within its sides grown by this ..."""
+    thickness_hinge_m: float = 0.03
+    """... and this far from its -x side, where the hinge is (a cylinder of 2 cm radius
+    about the mid-plane, past the side) ..."""
+    thickness_range_m: tuple[float, float] = (0.002, 0.06)
+    """... and behind the face seen by this much: nearer is the face itself, farther is
+    what lies behind the plate (the catalog's thickest panel is 5 cm)."""
+    thickness_start_m: float = 0.01
+    """The face's plane is fitted again to those points within this of the placement's
+    face ..."""
+    thickness_plane_m: float = 0.004
+    """... then twice to those within this of the last plane (the outline's plane, 2 cm
+    inliers, takes in the edge faces and sits up to 4 mm off the face: f2895901d's 33-mm
+    panel measured 28 mm on it; a plane fitted to the whole of a panel seen obliquely
+    takes in its hinge and an end face: map92001d's 47-mm panel, 33-39 mm)."""
+    thickness_max_points: int = 30000
+    """Where the grown mask has more pixels than this, every s-th row and column of it
+    (an even grid, s as small as keeps them under this)."""
+    thickness_min_points: int = 30
+    """Fewer edge-face points than this measure nothing."""
+    thickness_quantile: float = 0.98
+    """An edge face seen from the side spreads its points evenly over the thickness, so
+    the thickness is where this quantile of their depths behind the face puts the whole
+    spread ..."""
+    thickness_tail: float = 0.05
+    """... unless more than this share of them lies 20 % beyond it (something behind
+    the plate: a hull, another object, not its edge) ..."""
+    thickness_even: float = 0.5
+    """... or the spread is not even: fewer than this many points in either half of it
+    for each in the other (a face seen nearly edge-on, or the surface behind the plate's
+    edge, gather near the face).  Chosen on every 5th frame of the 22 RGB-D map runs with
+    a panel (200 fits whose edge faces gave 30 points or more): quantile 0.9 without the
+    evenness test measured 158 of them, T a median 0.97 % off and up to 43 %; 0.98 with
+    it 154, a median 0.70 %, 4 over 5 % (at most 14 %)."""
 
 
 class Outline(NamedTuple):
@@ -377,6 +420,70 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     unmeasured = tuple(n for n in _SIZES if n in lower_bounds(class_name, open_sides))
     return Placement(np.stack([x, y, z], axis=1), t, params, open_sides, unmeasured,
                      "cell" if z @ outline.normal > 0 else "back")
+
+
+def measure_thickness(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],
+                      toward: np.ndarray, mask: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                      dist: np.ndarray, cfg: PlateConfig = PlateConfig()) -> float | None:
+    """The plate's thickness from its edge faces, or None where they do not measure it.
+
+    ``R``, ``t``: the plate placed (template frame to camera) at ``params``; ``toward``
+    (3,) the normal of the face seen, towards the camera.  The face seen is fitted again
+    to the depth of the (H, W) ``mask``, grown; the edge faces are where that depth lies
+    behind the face, within the plate's sides and away from its hinge.  Seen from the
+    side, each edge face's points spread evenly from the face to the thickness, so the
+    thickness is read off a high quantile of how far behind the face they lie
+    (``PlateConfig.thickness_*``).  ``depth`` (H, W) left-camera z, NaN or 0 where
+    invalid."""
+    m8 = np.asarray(mask, bool).astype(np.uint8)
+    r = cfg.thickness_grow_px
+    grown = cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    z = np.asarray(depth, np.float64)
+    with np.errstate(invalid="ignore"):
+        v, u = np.nonzero(grown.astype(bool) & np.isfinite(z) & (z > 0))
+    # an even grid of the pixels (the edge faces' depths must be sampled evenly)
+    step = int(np.ceil(np.sqrt(len(v) / cfg.thickness_max_points)))
+    if step > 1:
+        keep = (v % step == 0) & (u % step == 0)
+        v, u = v[keep], u[keep]
+    if len(v) < cfg.thickness_min_points:
+        return None
+    xy = normalized_coords(K, dist, np.stack([u, v], axis=1).astype(np.float64))
+    P = np.column_stack([xy * z[v, u, None], z[v, u]])
+    # the face seen, again from the mask's inside near where the placement puts it: a
+    # plane fitted to all of the cloud takes in the edge faces and the hinge, and one a
+    # few millimetres off puts face points behind itself
+    toward = np.asarray(toward, np.float64)
+    origin, normal = t + 0.5 * params["T"] * toward, toward
+    for inlier in (cfg.thickness_start_m, cfg.thickness_plane_m, cfg.thickness_plane_m):
+        near = P[np.abs((P - origin) @ normal) <= inlier]
+        if len(near) < cfg.thickness_min_points:
+            return None
+        origin = near.mean(axis=0)
+        normal = np.linalg.svd(near - origin, full_matrices=False)[2][2]
+        normal = normal if normal @ toward > 0 else -normal
+    if normal @ toward < np.cos(np.radians(10.0)):
+        return None
+    behind = (origin - P) @ normal
+    q = (P - t) @ R
+    half = np.array([params["L"], params["W"]]) / 2 + cfg.thickness_margin_m
+    lo, hi = cfg.thickness_range_m
+    on = ((np.abs(q[:, :2]) <= half).all(axis=1)
+          & (q[:, 0] >= -params["L"] / 2 + cfg.thickness_hinge_m)
+          & (behind > lo) & (behind < hi))
+    s = behind[on]
+    if len(s) < cfg.thickness_min_points:
+        return None
+    th = lo + (float(np.quantile(s, cfg.thickness_quantile)) - lo) / cfg.thickness_quantile
+    if np.mean(s > 1.2 * th) > cfg.thickness_tail:
+        return None
+    near, far = np.sum(s < 0.5 * (lo + th)), np.sum((s >= 0.5 * (lo + th)) & (s <= th))
+    if min(near, far) < cfg.thickness_even * max(near, far):
+        return None
+    a, b = get_template(class_name).param_ranges["T"]
+    if not a * (1 - cfg.size_tolerance) <= th <= b * (1 + cfg.size_tolerance):
+        return None
+    return float(np.clip(th, a, b))
 
 
 def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np.ndarray,

@@ -96,7 +96,7 @@ class FusionConfig:
     median of a few such does not leave them out (map92003: 6 of 53, median 15 mm
     low; map60: 36 of 60, 2 mm)."""
     part_min_measured: tuple[tuple[str, str, int], ...] = (
-        ("antenna_dish", "F", 5), ("grapple_fixture", "S", 5))
+        ("antenna_dish", "F", 5), ("grapple_fixture", "S", 5), ("solar_panel", "T", 3))
     """(class, parameter, count): ``min_measured`` for a parameter that a frame measures
     only where it saw one part (``FitConfig.part_evidence``: a dish's feed, a grapple
     fixture's knob).  A frame that did not see the part holds the fit's start, a guess
@@ -106,7 +106,10 @@ class FusionConfig:
     (2, 2 and 12 mm in the three with 5-9), while the 51 guesses of f2195203's dish
     (F 0.425, the catalog's middle) outvoted its 9 measured frames (F 54 mm short, its
     feed an obstacle); the three tracks with one measured frame were 1, 79 and 187 mm
-    off in it (docs/map.md, *Fusion*)."""
+    off in it (docs/map.md, *Fusion*).  A solar panel's T likewise: an outline fit that
+    did not see an edge face from the side holds the catalog's middle
+    (``fit.plate.measure_thickness``), and the sensor frames that measured it are within
+    a millimetre or two."""
     bound_quantile: float = 0.9
     """A parameter that is a lower bound in some observations (a plate's side out of
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
