@@ -74,7 +74,11 @@ def test_a_panels_thickness_with_sensor_depth_comes_from_its_edge_faces(seed):
     edge faces (``fit.plate.measure_thickness``), every target met."""
     fr, est = _fit("solar_panel", seed, FitConfig().for_depth("sensor"))
     assert not est.extra.get("outline")  # the keypoint fit, its T measured after it
+    assert "T" not in est.extra.get("unmeasured", ())
     _check(fr, est, "solar_panel")
+    # with stereo's configuration the fit's own T stands, named a guess for the map
+    _, est = _fit("solar_panel", seed, FitConfig().for_depth("stereo"))
+    assert "T" in est.extra["unmeasured"]
 
 
 @pytest.mark.parametrize("cls", ["oru_box", "fuel_tank", "grapple_fixture", "antenna_dish"])

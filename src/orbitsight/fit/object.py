@@ -456,7 +456,7 @@ def fit_object(
     best, extra = _on_support(tpl, best, support, pts, open_share, base, cfg)
     best, extra = _turn_by_view(tpl, best, extra, pts, view, cfg)
     if tpl.name in cfg.plate.classes:  # a plate's T: its edge faces, not the fit's pull
-        best = _fitted_thickness(tpl, best, refined, det, pts, view, cfg)
+        best, extra = _fitted_thickness(tpl, best, extra, refined, det, pts, view, cfg)
     used = [tpl.keypoint_names[o] for o, u in zip(order, inliers | (valid_r & only), strict=True)
             if u]
     depth_used = [tpl.keypoint_names[o] for o, u in zip(order, inliers, strict=True) if u]
@@ -516,11 +516,13 @@ def _thickness(tpl, T: np.ndarray, params: dict[str, float], toward: np.ndarray,
     return T, {**params, "T": th}, True
 
 
-def _fitted_thickness(tpl, best: JointResult, refined, det, pts: np.ndarray, view,
-                      cfg: FitConfig) -> JointResult:
-    """``best`` (a plate's keypoint fit) with its thickness measured from the edge faces
-    (``_thickness``) where they measure it: the keypoints, all on the cell face or the
-    hinge's axis, hardly fix it (T 21-45 mm over f2895902d's fits of a 28-mm panel)."""
+def _fitted_thickness(tpl, best: JointResult, extra: dict, refined, det, pts: np.ndarray,
+                      view, cfg: FitConfig) -> tuple[JointResult, dict]:
+    """(``best``, ``extra``) for a plate's keypoint fit: its thickness measured from the
+    edge faces (``_thickness``) where they measure it, else the fit's T named in
+    ``extra['unmeasured']``.  The keypoints, all on the cell face or the hinge's axis,
+    hardly fix T (f2895902d's fits of a 28-mm panel: 21-45 mm; with stereo a median
+    16 % off, against 24 % for the catalog's middle, and a third of them over 35 %)."""
     T = best.T_cam_obj
     z = T[:3, 2]
     toward = z if z @ T[:3, 3] < 0 else -z
@@ -529,10 +531,10 @@ def _fitted_thickness(tpl, best: JointResult, refined, det, pts: np.ndarray, vie
         mask = np.asarray(det.mask, bool)
     T, params, measured = _thickness(tpl, T, best.params, toward, mask, view, cfg)
     if not measured:
-        return best
+        return best, {**extra, "unmeasured": (*extra.get("unmeasured", ()), "T")}
     m = _measured(tpl, T, params, pts, cfg)
     return replace(best, T_cam_obj=T, params=params, rms_sdf_m=m.rms_sdf_m,
-                   median_abs_sdf_m=m.median_abs_sdf_m)
+                   median_abs_sdf_m=m.median_abs_sdf_m), extra
 
 
 def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cfg: FitConfig,
