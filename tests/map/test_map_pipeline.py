@@ -195,6 +195,40 @@ def test_map_totals_reads_the_checks_of_eval_reports(mapped, tmp_path, capsys, m
     assert "x_eval.txt: no map table" in capsys.readouterr().err
 
 
+def test_obstacle_visibility_bounds_the_maps_coverage(mapped, tmp_path, capsys):
+    """scripts/obstacle_visibility.py: the share of an obstacle's surface the ground-truth
+    depth shows in any frame bounds what the map covers of it (the map's points come from
+    that depth here), and the script joins it with the run's map report."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "scripts" / "obstacle_visibility.py"
+    spec = importlib.util.spec_from_file_location("obstacle_visibility", path)
+    vis = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(vis)
+
+    rec, out = mapped
+    r = evaluate_map(rec, out)
+    shown = vis.visible_surface(rec)
+    assert len(shown) == len(r["obstacles"]) == 1
+    for row in r["obstacles"]:
+        kind, frames, share = shown[row["id"]]
+        assert kind == row["kind"] and frames == 3
+        assert 0.0 < share < 1.0  # seen from one side: never the whole surface
+        assert row["coverage"] <= share + 0.02
+    assert main(["eval", str(rec), str(out)]) == 0
+    (tmp_path / f"{rec.name}_eval.txt").write_text(capsys.readouterr().out)
+    assert vis.main([str(rec), "--reports", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    row = r["obstacles"][0]
+    found = "yes" if row["found"] else "no"
+    assert (f"| {rec.name} | {row['id']} | {row['kind']} | 3 | {100 * share:.0f} % | "
+            f"{row['best_iou']:.2f} | {100 * row['coverage']:.0f} % | {found} |") in table
+    assert "| RGB-D |" not in table and "| stereo | 1 |" in table  # its twin has no report
+    assert vis.main([str(tmp_path)]) == 1  # not a recording
+    assert "no ground truth" in capsys.readouterr().err
+
+
 def test_fusion_replay_of_frames_jsonl_gives_the_runs_map_objects(mapped, tmp_path, capsys):
     """scripts/fusion_replay.py screens fusion changes by feeding a run's frames.jsonl to
     ObjectFusion again: the replay must give the map objects the run wrote, and a
