@@ -95,6 +95,24 @@ def test_with_sensor_depth_an_outline_fit_measures_the_thickness_from_the_edge_f
     assert rot < 1.5 and trans < 0.02, (rot, trans)
 
 
+@pytest.mark.parametrize("thick, tilt", [(0.02, 30.0), (0.05, 50.0)])
+def test_an_edge_face_the_camera_sees_is_not_taken_for_part_of_the_face(thick, tilt):
+    """Where the camera sees a side's edge face, the outline there is the edge face's far
+    edge: carried onto the face's plane it lies past the face (here W came out 6.5 and
+    39.5 mm long); ``without_edge_faces`` moves the side back."""
+    T = _pose(tilt_deg=tilt)
+    params = {**PARAMS, "T": thick}
+    cfg = FitConfig().for_depth("sensor")
+    est = _fit(T, ("f11",), params=params, cfg=cfg)
+    assert not isinstance(est, Skip), est
+    assert est.extra["open_sides"] == [] and est.params["T"] == pytest.approx(thick, abs=0.002)
+    assert abs(est.params["W"] - params["W"]) < 0.003, est.params
+    off = _fit(T, ("f11",), params=params,
+               cfg=replace(cfg, plate=replace(cfg.plate, edge_faces=False)))
+    assert off.params["W"] - params["W"] > 0.006, off.params  # the outline's overshoot
+    assert _errors(est, T)[1] < _errors(off, T)[1]
+
+
 def test_with_stereo_depth_the_thickness_is_the_catalogs_middle_and_named_unmeasured():
     est = _fit(_pose(), ("f11",), params={**PARAMS, "T": 0.022},
                cfg=FitConfig().for_depth("stereo"))

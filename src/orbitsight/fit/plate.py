@@ -98,6 +98,9 @@ class PlateConfig:
     """... at most this: its back (between the two, and on a grey image, no cue)."""
     min_colour: float = 12.0
     """A face whose median blue and red are both darker than this gives no cue."""
+    edge_faces: bool = True
+    """Move each closed side but the hinge's in by what its edge face, where the camera
+    sees it, adds to the outline (``without_edge_faces``)."""
     thickness: bool = False
     """Measure the plate's thickness (``measure_thickness``) from the depth of its edge
     faces; ``FitConfig.for_depth`` turns it on for sensor depth.  Stereo's depth on the
@@ -484,6 +487,39 @@ def measure_thickness(class_name: str, R: np.ndarray, t: np.ndarray, params: dic
     if not a * (1 - cfg.size_tolerance) <= th <= b * (1 + cfg.size_tolerance):
         return None
     return float(np.clip(th, a, b))
+
+
+def without_edge_faces(class_name: str, R: np.ndarray, t: np.ndarray,
+                       params: dict[str, float], open_sides: tuple[str, ...],
+                       toward: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+    """(t, params) of an outline placement with each closed side moved in by what its edge
+    face adds to the outline.
+
+    Where the camera sees a side's edge face, the mask's outline there is the edge face's
+    far edge, the thickness T behind the face seen; carried onto that face's plane along
+    its rays it lands T * a / (b + T) past the face's own edge (a: the camera's distance
+    past the side's plane, b: past the face's plane), so the outline fit measured L and W
+    long (over the 22 RGB-D panel runs a median 2.7 and 7.2 mm, with stereo 8.8 and 11.8
+    mm).  The -x side is the hinge's, whose outline is the hinge's own (``place_plate``
+    already reaches past it); open sides are where the view ends, not the panel."""
+    th = float(params["T"])
+    toward = np.asarray(toward, np.float64) / np.linalg.norm(toward)
+    face = np.asarray(t, np.float64) + 0.5 * th * toward  # the centre of the face seen
+    t, out = face - 0.5 * th * toward, dict(params)
+    lo_hi = get_template(class_name).param_ranges
+    for j, name in enumerate(_SIZES):
+        for k, side in enumerate(SIDE_NAMES[j]):
+            if side in open_sides or side == "-x":
+                continue
+            out_n = (1.0 if k else -1.0) * R[:, j]
+            edge = face + out_n * params[name] / 2
+            a, b = -(edge @ out_n), -(edge @ toward)  # the camera past the side, the face
+            if a <= 0 or b <= 0:
+                continue  # the edge face is turned away: the outline is the face's edge
+            step = min(th * a / (b + th), out[name] - lo_hi[name][0])
+            out[name] -= step
+            t = t - 0.5 * step * out_n
+    return t, out
 
 
 def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np.ndarray,
