@@ -311,11 +311,11 @@ class FitConfig:
     surface behind it grew its H by 15 cm in every frame (f293303d, 4.5 -> 49.8 mm),
     where its 8 keypoints had held it; so it is not the default."""
     plate_thickness_sensor: bool = True
-    """``PlateConfig.thickness`` with sensor depth: a plate placed from its outline has
-    its thickness measured from its edge faces (``fit.plate.measure_thickness``), not
-    left at the catalog's middle (a solar panel's T, 2-5 cm, was 3.5 cm in every
-    outline fit: f2895901d's panel, 2.3 cm thick, was 18 % off in its parameters for it
-    alone)."""
+    """``PlateConfig.thickness`` with sensor depth: a plate's thickness is measured from
+    its edge faces after the outline or keypoint fit (``fit.plate.measure_thickness``),
+    not left at the catalog's middle or the keypoint fit's pull (a solar panel's T, 2-5
+    cm, was 3.5 cm in every outline fit: f2895901d's panel, 2.3 cm thick, was 18 % off
+    in its parameters for it alone)."""
 
     def for_depth(self, source: str) -> FitConfig:
         """The configuration for depth from ``source`` ('stereo' or 'sensor')."""

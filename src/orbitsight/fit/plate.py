@@ -504,8 +504,8 @@ def without_edge_faces(class_name: str, R: np.ndarray, t: np.ndarray,
     already reaches past it); open sides are where the view ends, not the panel."""
     th = float(params["T"])
     toward = np.asarray(toward, np.float64) / np.linalg.norm(toward)
-    face = np.asarray(t, np.float64) + 0.5 * th * toward  # the centre of the face seen
-    t, out = face - 0.5 * th * toward, dict(params)
+    t, out = np.array(t, np.float64), dict(params)
+    face = t + 0.5 * th * toward  # the centre of the face seen
     lo_hi = get_template(class_name).param_ranges
     for j, name in enumerate(_SIZES):
         for k, side in enumerate(SIDE_NAMES[j]):
