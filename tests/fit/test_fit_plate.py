@@ -113,6 +113,24 @@ def test_an_edge_face_the_camera_sees_is_not_taken_for_part_of_the_face(thick, t
     assert _errors(est, T)[1] < _errors(off, T)[1]
 
 
+@pytest.mark.parametrize("tilt, spin", [(30.0, 20.0), (50.0, 160.0)])
+def test_the_hinge_side_is_where_the_hinges_silhouette_puts_it(tilt, spin):
+    """The outline's -x side is the hinge's silhouette: seen at an angle, the ray grazing
+    the hinge meets the face's plane nearer than the hinge's 4-cm reach face-on (a 50-mm
+    panel came out 11 and 15 mm short); ``without_hinge_reach`` puts the side there."""
+    T = _pose(tilt_deg=tilt, spin_deg=spin)
+    params = {**PARAMS, "T": 0.05}
+    cfg = FitConfig().for_depth("sensor")
+    est = _fit(T, ("f11",), params=params, cfg=cfg)
+    assert not isinstance(est, Skip), est
+    assert est.extra["open_sides"] == []
+    assert abs(est.params["L"] - params["L"]) < 0.002, est.params
+    off = _fit(T, ("f11",), params=params,
+               cfg=replace(cfg, plate=replace(cfg.plate, hinge_reach=False)))
+    assert params["L"] - off.params["L"] > 0.008, off.params
+    assert _errors(est, T)[1] < 0.002 < _errors(off, T)[1]
+
+
 def test_with_stereo_depth_the_thickness_is_the_catalogs_middle_and_named_unmeasured():
     est = _fit(_pose(), ("f11",), params={**PARAMS, "T": 0.022},
                cfg=FitConfig().for_depth("stereo"))

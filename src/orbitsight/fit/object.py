@@ -42,6 +42,7 @@ from orbitsight.fit.plate import (
     place_plate,
     plane_crossings,
     without_edge_faces,
+    without_hinge_reach,
 )
 from orbitsight.fit.pose import PoseConfig, align_axis, kabsch, ransac_pose, second_extent
 from orbitsight.fit.rim import RimConfig, measure_rim, place_rim
@@ -495,6 +496,9 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
     if cfg.plate.edge_faces:  # the outline runs past the face where an edge face shows
         T[:3, 3], params = without_edge_faces(tpl.name, T[:3, :3], T[:3, 3], params,
                                               placed.open_sides, outline.normal)
+    if cfg.plate.hinge_reach:  # and past the hinge by what the view makes of it
+        T[:3, 3], params = without_hinge_reach(tpl.name, T[:3, :3], T[:3, 3], params,
+                                               placed.open_sides, outline.normal)
     best = _measured(tpl, T, params, pts, cfg)
     if best.median_abs_sdf_m > cfg.max_median_m:
         return Skip(f"{few}, and the outline fit {_off_cloud(best, cfg)}", index)

@@ -98,6 +98,9 @@ class PlateConfig:
     """... at most this: its back (between the two, and on a grey image, no cue)."""
     min_colour: float = 12.0
     """A face whose median blue and red are both darker than this gives no cue."""
+    hinge_reach: bool = True
+    """Put the -x side where the hinge's silhouette, seen from the camera, puts it
+    (``without_hinge_reach``), not 4 cm in from the outline whatever the view."""
     edge_faces: bool = True
     """Move each closed side but the hinge's in by what its edge face, where the camera
     sees it, adds to the outline (``without_edge_faces``)."""
@@ -520,6 +523,61 @@ def without_edge_faces(class_name: str, R: np.ndarray, t: np.ndarray,
             out[name] -= step
             t = t - 0.5 * step * out_n
     return t, out
+
+
+def _hinge(class_name: str, params: dict[str, float]) -> tuple[float, float, float] | None:
+    """(x, z, r) of the template's hinge, the lod-1 cylinder along y past its -x side, at
+    ``params``; None for a template without one."""
+    tpl = get_template(class_name)
+    for part in tpl.part_specs:
+        if part.primitive != "cylinder" or part.lod < 1:
+            continue
+        f = part.evaluate(params)
+        c = np.asarray(f["center"], np.float64)
+        if abs(abs(float(np.asarray(f["axis"])[1])) - 1.0) < 1e-9 and c[0] < -params["L"] / 2:
+            return float(c[0]), float(c[2]), float(f["r"])
+    return None
+
+
+def without_hinge_reach(class_name: str, R: np.ndarray, t: np.ndarray,
+                        params: dict[str, float], open_sides: tuple[str, ...],
+                        toward: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+    """(t, params) of an outline placement with its -x side where the hinge's silhouette
+    puts it.
+
+    ``place_plate`` takes the outline's -x side for the hinge's reach past the panel,
+    as seen face-on (the lod-1 model's extent, 4 cm).  Seen at an angle, the outline
+    there is where the ray grazing the hinge's far side meets the face's plane: farther
+    out where the camera looks across the hinge, nearer where it looks from beyond it
+    (a 50-mm panel tilted 50 degrees came out 15 mm short).  The tangent from the camera
+    to the hinge's circle, in the plane across the hinge, gives that point."""
+    hinge = _hinge(class_name, params)
+    if hinge is None or "-x" in open_sides:
+        return np.array(t, np.float64), dict(params)
+    xh, zh, r = hinge
+    R, t = np.asarray(R, np.float64), np.array(t, np.float64)
+    cam = -R.T @ t  # the camera in the template frame
+    zf = 0.5 * params["T"] * (1.0 if np.asarray(toward) @ R[:, 2] > 0 else -1.0)
+    d = np.array([xh - cam[0], zh - cam[2]])
+    dist = float(np.linalg.norm(d))
+    if dist <= r:
+        return t, dict(params)
+    a = np.arcsin(r / dist)
+    hits = []
+    for s in (a, -a):  # the two tangents from the camera to the hinge's circle
+        u = np.array([[np.cos(s), -np.sin(s)], [np.sin(s), np.cos(s)]]) @ (d / dist)
+        if abs(u[1]) > 1e-9:
+            hits.append(cam[0] + (zf - cam[2]) / u[1] * u[0])
+    if not hits:
+        return t, dict(params)
+    half = params["L"] / 2
+    reach = max(-half - min(hits), 0.0)  # how far the outline lies past the face's edge
+    assumed = -half - float(get_template(class_name).instantiate(params, 1).bounds[0, 0])
+    out = dict(params)
+    lo, hi = get_template(class_name).param_ranges["L"]
+    step = float(np.clip(reach - assumed, out["L"] - hi, out["L"] - lo))  # + shortens L
+    out["L"] -= step
+    return t + 0.5 * step * R[:, 0], out
 
 
 def _keypoint_cost(q: np.ndarray, slope: np.ndarray, rest: np.ndarray, sides: np.ndarray,
