@@ -572,7 +572,7 @@ def without_hinge_reach(class_name: str, R: np.ndarray, t: np.ndarray,
         return t, dict(params)
     half = params["L"] / 2
     reach = max(-half - min(hits), 0.0)  # how far the outline lies past the face's edge
-    assumed = -half - float(get_template(class_name).instantiate(params, 1).bounds[0, 0])
+    assumed = _template_layout(class_name)[2]  # the reach place_plate gave the hinge
     out = dict(params)
     lo, hi = get_template(class_name).param_ranges["L"]
     step = float(np.clip(reach - assumed, out["L"] - hi, out["L"] - lo))  # + shortens L
