@@ -467,6 +467,13 @@ def fit_object(
                      **_unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
 
 
+def _own_mask(refined, det) -> np.ndarray:
+    """The object's (H, W) bool mask for the outline, thickness, bar and rim fits: the
+    min-cut's, or the detector's where the cut kept nothing (or did not run)."""
+    mask = np.asarray(refined.mask, bool) if refined is not None else np.zeros(0, bool)
+    return mask if mask.any() else np.asarray(det.mask, bool)
+
+
 def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitConfig,
            index: int, n: int) -> ObjectEstimate | Skip:
     """Fewer than 3 keypoints with depth on a plate (``fit.plate``): its plane from the
@@ -474,9 +481,7 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
     the colour of its face."""
     few = f"too few keypoints with depth ({n} < 3)"
     depth, K, dist = view
-    mask = np.asarray(refined.mask, bool)
-    if not mask.any():
-        mask = np.asarray(det.mask, bool)
+    mask = _own_mask(refined, det)
     outline = measure_outline(mask, pts, K, dist, depth, cfg.plate)
     if isinstance(outline, str):
         return Skip(f"{few}, and the outline fit: {outline}", index)
@@ -534,9 +539,7 @@ def _fitted_thickness(tpl, best: JointResult, extra: dict, refined, det, pts: np
     T = best.T_cam_obj
     z = T[:3, 2]
     toward = z if z @ T[:3, 3] < 0 else -z
-    mask = np.asarray(refined.mask, bool)
-    if not mask.any():
-        mask = np.asarray(det.mask, bool)
+    mask = _own_mask(refined, det)
     T, params, measured = _thickness(tpl, T, best.params, toward, mask, view, cfg)
     if not measured:
         return best, {**extra, "unmeasured": (*extra.get("unmeasured", ()), "T")}
@@ -553,9 +556,7 @@ def _bar(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
     about the bar and its height from the mounting surface."""
     few = f"too few keypoints with depth ({n} < 3)"
     depth, K, dist = view
-    mask = np.asarray(refined.mask, bool)
-    if not mask.any():
-        mask = np.asarray(det.mask, bool)
+    mask = _own_mask(refined, det)
     open_space = cfg.support is not None and open_share >= cfg.support.open_share
     bar = measure_bar(tpl.name, mask, pts, K, dist, depth, cfg.bar, own_mask=det.mask,
                       mounted=not open_space)
@@ -611,9 +612,7 @@ def _rim(tpl, det, lifted, refined, pts, obs, valid, rays, view, T_world_cam, cf
     boresight and centre from its rim's ellipse, D from the depth there is, F from its
     feed keypoint (``rays``: the keypoints seen in 2-D only, ``_with_rays``)."""
     depth, K, dist = view
-    mask = np.asarray(refined.mask, bool) if refined is not None else np.zeros(0, bool)
-    if not mask.any():
-        mask = np.asarray(det.mask, bool)
+    mask = _own_mask(refined, det)
     rim = measure_rim(mask, pts, K, dist, depth, cfg.rim)
     if isinstance(rim, str):
         return Skip(f"{few}, and the rim fit: {rim}", index)
