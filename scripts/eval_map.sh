@@ -204,11 +204,17 @@
 #   f2996102  seed 96102, 60 frames
 #   f2996103  seed 96103, 60 frames, one moving object
 # SET=fresh30: three more, fixed in the thirty-second session, after fresh29's run and
-# before any of these was generated, to be run once on a later session's final code
-# (blocks map-f3096NNN); develop nothing on them:
+# before any of these was generated, run once at the start of the thirty-third session on
+# the thirty-second's final code 0c6f64d (blocks map-f3096NNN; development data since):
 #   f3096201  seed 96201, 60 frames, one moving object
 #   f3096202  seed 96202, 60 frames
 #   f3096203  seed 96203, 60 frames, one moving object
+# SET=fresh31: three more, fixed in the thirty-third session, after fresh30's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f3196NNN); develop nothing on them:
+#   f3196301  seed 96301, 60 frames, one moving object
+#   f3196302  seed 96302, 60 frames
+#   f3196303  seed 96303, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -278,10 +284,12 @@ elif [ "$SET" = fresh29 ]; then
   RUNS=$'f2996101 96101 60 1\nf2996102 96102 60 0\nf2996103 96103 60 1'
 elif [ "$SET" = fresh30 ]; then
   RUNS=$'f3096201 96201 60 1\nf3096202 96202 60 0\nf3096203 96203 60 1'
+elif [ "$SET" = fresh31 ]; then
+  RUNS=$'f3196301 96301 60 1\nf3196302 96302 60 0\nf3196303 96303 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29 or fresh30, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30 or fresh31, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
