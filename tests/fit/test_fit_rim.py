@@ -11,7 +11,14 @@ import scenes as S
 from scipy.spatial.transform import Rotation
 
 from orbitsight.fit import FitConfig, Skip, fit_object
-from orbitsight.fit.rim import RimConfig, circle_poses, ellipse_conic, fit_ellipse
+from orbitsight.fit.rim import (
+    RimConfig,
+    circle_poses,
+    ellipse_conic,
+    fit_ellipse,
+    measure_rim,
+    rim_candidates,
+)
 from orbitsight.refine import lift_keypoints, refine_mask
 
 EYE = np.eye(4)
@@ -126,6 +133,37 @@ def test_the_depth_tells_a_dish_s_face_from_its_back_where_the_scores_do_not(til
     assert est.extra["rim_view_margin_m"] > RimConfig().view_decisive_m
     rot, trans = _errors(est, T)
     assert rot < 2.0 and trans < 0.02, (rot, trans)
+
+
+@pytest.mark.parametrize(("tilt", "back"), [(35.0, False), (50.0, False), (20.0, False)])
+def test_no_boresight_puts_the_seen_feed_behind_the_dish(tilt, back):
+    # each circle's normal gives two boresights, the face towards the camera and away;
+    # the one turned about the rim puts the boom the feed keypoint's ray meets on the
+    # wrong side of the dish (f3096201's dish 1 was placed so in 4 of 13 stereo frames)
+    T = _pose(tilt, back)
+    fr = S.render("antenna_dish", PARAMS, T)
+    det = S.detection_seeing(fr, ("feed_tip",))
+    depth = S.depth_frame(fr.depth_left, np.random.default_rng(0), holes=0.94)
+    lifted = lift_keypoints(det, depth, K=S.RIG.K_left, dist=S.RIG.dist_left)
+    refined = refine_mask(det, depth, lifted)
+    rim = measure_rim(refined.mask, refined.points_cam, S.RIG.K_left, S.RIG.dist_left,
+                      depth.depth)
+    assert not isinstance(rim, str), rim
+    rays = np.asarray(lifted.rays, np.float64)
+    seen = np.all(np.isfinite(rays), axis=1)
+    rays[seen] /= np.linalg.norm(rays[seen], axis=1, keepdims=True)
+    none = np.zeros(len(seen), bool)
+    args = ("antenna_dish", rim, refined.points_cam, np.full_like(rays, np.nan), none, rays,
+            seen)
+    assert seen.tolist() == [False, True, False]
+    truth = T[:3, 2]
+    everything = rim_candidates(*args, cfg=RimConfig(feed_slack_m=np.inf))
+    assert any(b @ truth < -0.99 for _, b, _ in everything)  # the turned one is there
+    kept = rim_candidates(*args)
+    assert len(kept) < len(everything)
+    assert all(b @ truth > -0.99 for _, b, _ in kept), [b @ truth for _, b, _ in kept]
+    best = kept[0][1]
+    assert np.degrees(np.arccos(np.clip(best @ truth, -1, 1))) < 2.0
 
 
 def test_without_the_rim_fit_such_a_dish_is_skipped_for_want_of_depth():

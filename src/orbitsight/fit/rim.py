@@ -98,6 +98,13 @@ class RimConfig:
     frame of the 32 map runs with a dish (docs/fitting.md section 11)."""
     max_points: int = 400
     """Refined points the scores use, at most (every k-th)."""
+    feed_slack_m: float = 0.05
+    """A boresight is no placement where the feed keypoint puts the boom's length F
+    (with depth, or its ray's nearest point on the axis) more than this outside the
+    catalog range, metres; for a ray, this over the sine of its angle to the axis.  A
+    boresight turned about the rim puts the feed behind the dish: F -0.31 to -0.40 m on
+    f3096201's dish 1, which the scores chose so in 4 of its 13 stereo frames, and the map
+    fused it 122 mm off (docs/fitting.md section 11)."""
 
 
 class Rim(NamedTuple):
@@ -300,7 +307,9 @@ def rim_candidates(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.nda
     away), scaled to the (N, 3) camera-frame refined ``points`` and the keypoints with
     depth (``kp_cam`` (k, 3), ``kp_valid`` (k,)), and scored on those and on the
     keypoints seen in 2-D only (``kp_rays`` (k, 3) unit rays, ``kp_seen`` (k,)): a list
-    of (score, boresight (3,), (R, t, params, F measured)), best first."""
+    of (score, boresight (3,), (R, t, params, F measured)), best first, without the
+    boresights on which the feed keypoint puts F outside its range
+    (``RimConfig.feed_slack_m``)."""
     tpl = get_template(class_name)
     names = list(tpl.param_names)
     sdf = parametric_sdf(class_name, lod)
@@ -327,8 +336,18 @@ def rim_candidates(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.nda
             along = float(along_line(rays[feed:feed + 1], t, b)[0][0])
             if np.isfinite(along):  # the ray's nearest point on the axis
                 F, measured = along - 0.06, True
-        F = float(np.clip(F, f_lo, f_hi))
-        return R, t, {"D": float(D), "F": F}, measured
+        return R, t, {"D": float(D), "F": float(np.clip(F, f_lo, f_hi))}, measured, F
+
+    def feed_fits(b, F_seen):
+        """Whether the feed keypoint's own F lies within the catalog range, widened by
+        ``feed_slack_m`` over the sine of the feed ray's angle to the axis (a ray
+        nearly along the axis fixes F poorly)."""
+        if kp_valid[feed]:
+            slack = cfg.feed_slack_m
+        else:
+            sin = float(np.linalg.norm(np.cross(rays[feed], b)))
+            slack = cfg.feed_slack_m / max(sin, 1e-3)
+        return f_lo - slack <= F_seen <= f_hi + slack
 
     def score(R, t, p):
         x = np.array([p[n] for n in names])
@@ -343,8 +362,8 @@ def rim_candidates(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.nda
         return cost
 
     def at(D, b, R, c1):
-        R, t, p, measured = placed(b, R, c1, D)
-        return score(R, t, p), (R, t, p, measured)
+        R, t, p, measured, F_seen = placed(b, R, c1, D)
+        return score(R, t, p), (R, t, p, measured), F_seen
 
     results = []
     for n, c1 in rim.circles:
@@ -354,6 +373,8 @@ def rim_candidates(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.nda
             D0 = grid[int(np.argmin(costs))]
             fine = np.linspace(D0 - step, D0 + step, 9)
             best = min((at(D, b, R, c1) for D in fine), key=lambda r: r[0])
+            if best[1][3] and not feed_fits(b, best[2]):
+                continue  # the feed keypoint puts the boom where this boresight has none
             results.append((best[0], b, best[1]))
     results.sort(key=lambda r: r[0])
     return results
@@ -401,7 +422,7 @@ def place_rim(class_name: str, rim: Rim, points: np.ndarray, kp_cam: np.ndarray,
     results = rim_candidates(class_name, rim, points, kp_cam, kp_valid, kp_rays, kp_seen,
                              cfg, lod)
     if not results:
-        return "no placement on the rim"
+        return "no placement on the rim (none puts the feed keypoint on its boom's range)"
     cost, b, _ = results[0]
     others = [c for c, bo, _ in results[1:] if _apart(bo, b, cfg)]
     margin = min(others) - cost if others else float("inf")
