@@ -86,6 +86,12 @@ def test_a_failed_run_leaves_the_earlier_runs_outputs_as_they_were(run, tmp_path
         run_recording(bad, out, OracleDetector(bad), progress=False)
     assert snapshot() == before  # nothing added, nothing half-written
 
+    # a failed run into a folder that did not exist leaves none behind
+    fresh = tmp_path / "new" / "res"
+    with pytest.raises(RecordingError, match="000001.png"):
+        run_recording(bad, fresh, OracleDetector(bad), progress=False)
+    assert not fresh.exists()
+
     # a run without the map removes the earlier run's map: it is not this run's
     from dataclasses import replace
 

@@ -146,8 +146,9 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
 
     Nothing is written until every frame has been processed: a run that fails (a
     corrupt image in frame 30) leaves an earlier run's outputs in ``out_dir`` as they
-    were.  Without ``cfg.map`` an earlier run's map files are removed, so that the map
-    left beside the new detections is never another run's."""
+    were, and one into a new folder leaves no folder behind.  Without ``cfg.map`` an
+    earlier run's map files are removed, so that the map left beside the new detections
+    is never another run's."""
     if lod not in (0, 1, 2):
         raise OrbitsightError(f"lod must be 0, 1 or 2, got {lod}")
     rec = Recording(recording)
@@ -157,6 +158,17 @@ def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector
     todo = rec.frames if frames is None else [f for f in rec.frames if f in set(frames)]
     if not todo:
         raise OrbitsightError(f"{rec.root}: none of the requested frames exist")
+    fresh = not out.exists()
+    try:
+        return _run(rec, out, detector, cfg, todo, progress, lod)
+    except BaseException:
+        if fresh and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # the run created it and wrote nothing into it
+        raise
+
+
+def _run(rec: Recording, out: Path, detector: Detector, cfg: PipelineConfig,
+         todo: list[int], progress: bool, lod: int) -> Path:
     writer = ResultsWriter(out)
     builder = MapBuilder(rec.rig.K_left, rec.rig.dist_left, cfg.map) if cfg.map else None
     with atomic_dir(out / "points") as points_dir:

@@ -197,6 +197,17 @@ def test_degenerate_rig_in_compute_depth(sky_recording):
         compute_depth(rec.left(0), rec.right(0), rig)
 
 
+def test_a_recording_whose_rig_cannot_be_rectified_names_its_rig_json(sky_recording, tmp_path):
+    rec_dir = tmp_path / "rec"
+    shutil.copytree(sky_recording, rec_dir)
+    data = json.loads((rec_dir / "rig.json").read_text())
+    data["T_right_left"] = np.eye(4).tolist()  # loads, but the cameras coincide
+    (rec_dir / "rig.json").write_text(json.dumps(data))
+    with pytest.raises(CalibrationError, match=r"rig\.json: rig has a zero baseline") as err:
+        depth_for_frame(Recording(rec_dir), 0)
+    assert str(rec_dir / "rig.json") in str(err.value)
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(OrbitsightError, match="block_size"):
         StereoConfig(block_size=4)

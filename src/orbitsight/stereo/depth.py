@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from orbitsight.camera import pixel_rays
-from orbitsight.errors import RecordingError
+from orbitsight.errors import CalibrationError, RecordingError
 from orbitsight.io.recording import Recording, frame_name
 from orbitsight.io.rig import Rig
 from orbitsight.stereo.config import StereoConfig
@@ -130,4 +130,8 @@ def depth_for_frame(
         raise RecordingError(
             f"{right_path}: no such file, and no depth/{name} either: frame {frame} has no depth"
         )
-    return compute_depth(recording.left(frame), recording.right(frame), recording.rig, cfg)
+    left, right = recording.left(frame), recording.right(frame)
+    try:
+        return compute_depth(left, right, recording.rig, cfg)
+    except CalibrationError as e:  # the rig passed load_rig but cannot be rectified
+        raise CalibrationError(f"{recording.root / 'rig.json'}: {e}") from None
