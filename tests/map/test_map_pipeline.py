@@ -20,6 +20,22 @@ from orbitsight.synth.generate import GenerateOptions, generate
 SCENE = {"n_targets": (2, 2), "n_obstacles": (1, 1), "p_occluder": 0.0}
 
 
+def _script(name: str, monkeypatch=None):
+    """scripts/NAME.py as a module (registered in sys.modules while the test runs when
+    ``monkeypatch`` is given: a dataclass of the script looks its module up)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).parents[2] / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    if monkeypatch is not None:
+        monkeypatch.setitem(sys.modules, name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="module")
 def mapped(tmp_path_factory):
     root = tmp_path_factory.mktemp("map")
@@ -159,15 +175,8 @@ def test_map_evaluation_counts_map_obstacles_on_no_true_obstacle(mapped, tmp_pat
 def test_map_totals_reads_the_checks_of_eval_reports(mapped, tmp_path, capsys, monkeypatch):
     """scripts/map_totals.py sums `orbitsight eval`'s map checks over runs; it parses the
     report text, so this ties it to the report's real format."""
-    import importlib.util
-    import sys
-    from pathlib import Path
 
-    path = Path(__file__).parents[2] / "scripts" / "map_totals.py"
-    spec = importlib.util.spec_from_file_location("map_totals", path)
-    totals = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "map_totals", totals)  # its dataclass looks it up
-    spec.loader.exec_module(totals)
+    totals = _script("map_totals", monkeypatch)
 
     rec, out = mapped
     r = evaluate_map(rec, out)
@@ -199,13 +208,8 @@ def test_obstacle_visibility_bounds_the_maps_coverage(mapped, tmp_path, capsys):
     """scripts/obstacle_visibility.py: the share of an obstacle's surface the ground-truth
     depth shows in any frame bounds what the map covers of it (the map's points come from
     that depth here), and the script joins it with the run's map report."""
-    import importlib.util
-    from pathlib import Path
 
-    path = Path(__file__).parents[2] / "scripts" / "obstacle_visibility.py"
-    spec = importlib.util.spec_from_file_location("obstacle_visibility", path)
-    vis = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(vis)
+    vis = _script("obstacle_visibility")
 
     rec, out = mapped
     r = evaluate_map(rec, out)
@@ -233,13 +237,8 @@ def test_fusion_replay_of_frames_jsonl_gives_the_runs_map_objects(mapped, tmp_pa
     """scripts/fusion_replay.py screens fusion changes by feeding a run's frames.jsonl to
     ObjectFusion again: the replay must give the map objects the run wrote, and a
     fusion that associates differently must show as a differing run."""
-    import importlib.util
-    from pathlib import Path
 
-    path = Path(__file__).parents[2] / "scripts" / "fusion_replay.py"
-    spec = importlib.util.spec_from_file_location("fusion_replay", path)
-    replay = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(replay)
+    replay = _script("fusion_replay")
 
     _, out = mapped
     fusion, parts = replay.replay(out)
@@ -289,16 +288,11 @@ def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(m
 def test_fit_time_by_class_counts_every_detection_of_the_run(mapped, capsys, monkeypatch):
     """scripts/fit_time_by_class.py reads `orbitsight run`'s per-detection timings: one
     row per placed class and one for the skipped, counting every detection once."""
-    import importlib.util
     import sys
-    from pathlib import Path
 
     from orbitsight.io.results import read_frames_jsonl
 
-    path = Path(__file__).parents[2] / "scripts" / "fit_time_by_class.py"
-    spec = importlib.util.spec_from_file_location("fit_time_by_class", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = _script("fit_time_by_class")
     _, out = mapped
     monkeypatch.setattr(sys, "argv", ["fit_time_by_class.py", str(out)])
     assert script.main() == 0
@@ -309,3 +303,52 @@ def test_fit_time_by_class_counts_every_detection_of_the_run(mapped, capsys, mon
     assert sum(counts.values()) == sum(len(f["detection_timing_ms"]) for f in frames)
     placed = {o["class"] for f in frames for o in f["objects"]}
     assert placed and placed <= set(counts)
+
+
+def test_target_misses_names_each_target_not_mapped_one_to_one_and_why(mapped, tmp_path,
+                                                                       capsys):
+    """scripts/target_misses.py: a target whose map object is gone is 'not in the map',
+    one with a second map object beside it 'duplicated', each with its detections' skip
+    reasons read from frames.jsonl; a run that maps every target lists nothing."""
+    import shutil
+
+    from orbitsight.map.evaluate import workspace_targets
+
+    script = _script("target_misses")
+
+    rec, out = mapped
+    rows = workspace_targets(rec, out)
+    assert len(rows) == 2 and all(r["one_to_one"] and r["frames_placed"] == 3 for r in rows)
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for name in ("a", "b", "c"):
+        (runs / name).symlink_to(rec)
+        shutil.copytree(out, runs / f"{name}_out")
+    # a: the first map object dropped, and its target skipped in frame 0 instead
+    scene = json.loads((out / "scene.json").read_text())
+    gone = scene["objects"][0]
+    (runs / "a_out" / "scene.json").write_text(json.dumps({**scene,
+                                                           "objects": scene["objects"][1:]}))
+    frames = read_frames_jsonl(out / "frames.jsonl")
+    obj = next(o for o in frames[0]["objects"] if o["class"] == gone["class"])
+    frames[0]["objects"].remove(obj)
+    frames[0]["skipped"].append({"detection": obj["detection"],
+                                 "reason": "too few points with depth (3 < 20)"})
+    (runs / "a_out" / "frames.jsonl").write_text("".join(json.dumps(f) + "\n" for f in frames))
+    # b: a second map object on the first one's place
+    twin = {**gone, "id": 1 + max(o["id"] for o in scene["objects"] + scene["obstacles"])}
+    (runs / "b_out" / "scene.json").write_text(json.dumps({**scene,
+                                                           "objects": scene["objects"] + [twin]}))
+    got = script.misses(runs)
+    assert [(r["run"], r["class"], r["cause"], r["frames_placed"]) for r in got] == [
+        ("a", gone["class"], "not in the map", 2), ("b", gone["class"], "duplicated", 3)]
+    assert got[0]["reasons"] == [("too few points with depth (3 < 20)", 1)]
+    assert got[1]["reasons"] == [] and got[1]["map_objects"] == 2
+
+    assert script.main([str(runs)]) == 0
+    text = capsys.readouterr().out
+    assert (f"| a | {got[0]['target']} | {gone['class']} | 3 | 2 | not in the map | "
+            "too few points with depth (3 < 20) (1) |") in text
+    assert f"- {gone['class']}, duplicated: 1" in text
+    assert script.main([str(tmp_path / "nowhere")]) == 1
+    assert "no such folder" in capsys.readouterr().err

@@ -241,10 +241,25 @@ def _median(rows: list[dict], key: str) -> float:
     return float(np.median(v)) if v else float("nan")
 
 
-def evaluate_map(recording: str | Path, results: str | Path,
-                 cfg: MapEvalConfig = MapEvalConfig()) -> dict:
-    """Score ``results/scene.json`` against ``recording/gt``; JSON-ready numbers."""
-    rec, res = Path(recording), Path(results)
+@dataclass
+class _Inputs:
+    """What both the map's score and the per-target listing start from."""
+
+    scene: dict
+    gt_scene: dict
+    processed: list[int]
+    gt_frames: dict[int, dict]
+    single: list[dict]
+    per_target: dict[int, list[dict]]
+    cls_of: dict[int, str]
+    mappable: list[int]
+    """Targets placed in ``min_observations`` frames or more."""
+    seen: dict[int, int]
+    """Per true target, the processed frames that show it in the workspace."""
+    workspace: list[int]
+
+
+def _inputs(rec: Path, res: Path, cfg: MapEvalConfig) -> _Inputs:
     scene = _load_json(res / "scene.json")
     gt_scene = _load_json(rec / "gt" / "scene.json")
     for key in ("objects", "obstacles"):
@@ -261,9 +276,37 @@ def evaluate_map(recording: str | Path, results: str | Path,
     cls_of = {t["id"]: t["class"] for t in gt_scene["targets"]}
     mappable = sorted(t for t, rs in per_target.items()
                       if len({r["frame"] for r in rs}) >= cfg.min_observations)
-    workspace = sorted({t["id"] for t in gt_scene["targets"]
-                        if _frames_seen(gt_frames, "targets", t["id"], cfg)
-                        >= cfg.min_observations} | set(mappable))
+    seen = {t["id"]: _frames_seen(gt_frames, "targets", t["id"], cfg)
+            for t in gt_scene["targets"]}
+    workspace = sorted({t for t, n in seen.items() if n >= cfg.min_observations}
+                       | set(mappable))
+    return _Inputs(scene, gt_scene, processed, gt_frames, single, per_target, cls_of,
+                   mappable, seen, workspace)
+
+
+def workspace_targets(recording: str | Path, results: str | Path,
+                      cfg: MapEvalConfig = MapEvalConfig()) -> list[dict]:
+    """Each true target in the workspace (as ``evaluate_map`` counts them): 'target',
+    'class', 'frames_seen' (processed frames showing it), 'frames_placed' (frames whose
+    estimate matched it), 'map_objects' (map objects of its class within its gate),
+    'matched' (the 1:1 assignment gave it one) and 'one_to_one' (matched, and no other
+    map object within its gate)."""
+    x = _inputs(Path(recording), Path(results), cfg)
+    m = _match_targets(x.scene["objects"], x.workspace, x.gt_frames, x.cls_of)
+    return [{"target": t, "class": x.cls_of[t], "frames_seen": x.seen.get(t, 0),
+             "frames_placed": len({r["frame"] for r in x.per_target.get(t, [])}),
+             "map_objects": int(m["counts"][i]), "matched": bool(m["matched"][i]),
+             "one_to_one": bool(m["one"][i])} for i, t in enumerate(x.workspace)]
+
+
+def evaluate_map(recording: str | Path, results: str | Path,
+                 cfg: MapEvalConfig = MapEvalConfig()) -> dict:
+    """Score ``results/scene.json`` against ``recording/gt``; JSON-ready numbers."""
+    rec, res = Path(recording), Path(results)
+    x = _inputs(rec, res, cfg)
+    scene, gt_scene, processed, gt_frames = x.scene, x.gt_scene, x.processed, x.gt_frames
+    single, per_target, cls_of = x.single, x.per_target, x.cls_of
+    mappable, workspace = x.mappable, x.workspace
     objects = scene["objects"]
     m = _match_targets(objects, mappable, gt_frames, cls_of)
     n_one_ws = int(_match_targets(objects, workspace, gt_frames, cls_of)["one"].sum())
