@@ -83,7 +83,7 @@ def main() -> None:
             res = process_frame(rec, f, detector, cfg)
             T = rec.T_world_cam(f)
             builder.update(f, T, res.depth, res.masks, res.scores, res.objects,
-                           res.detector_masks)
+                           res.detector_masks, res.classes)
             if not drops:
                 continue
             gt = json.loads((rec.root / "gt" / "frames" / f"{f:06d}.json").read_text())

@@ -70,7 +70,8 @@ def main() -> None:
     for f in frames:
         res = process_frame(rec, f, detector, cfg)
         T = rec.T_world_cam(f)
-        builder.update(f, T, res.depth, res.masks, res.scores, res.objects, res.detector_masks)
+        builder.update(f, T, res.depth, res.masks, res.scores, res.objects, res.detector_masks,
+                       res.classes)
         # the depth the residual layer is taken from (with stereo, the obstacle layer)
         layer = res.depth
         if cfg.map.obstacles.loose_depth and res.depth.loose is not None:

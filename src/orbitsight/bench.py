@@ -247,7 +247,7 @@ def bench_map(frames: int = 20) -> str:
         for f in rec.frames:
             res = process_frame(rec, f, det)
             t = builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
-                               res.objects, res.detector_masks)
+                               res.objects, res.detector_masks, res.classes)
             rows.append((t["fusion"], t["obstacles"], t["voxel"], len(res.objects),
                          len(builder.last.obstacles)))
     finally:

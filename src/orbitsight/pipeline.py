@@ -75,6 +75,8 @@ class FrameResult:
     """Score of every detection, in detection order."""
     detector_masks: list[np.ndarray] = field(default_factory=list)
     """(H, W) bool mask of every detection as the detector gave it (before the min-cut)."""
+    classes: list[str] = field(default_factory=list)
+    """Class of every detection, in detection order."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -134,7 +136,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             objects.append(outcome)
     return FrameResult(frame, results, objects, skipped, timing, points, per_det, depth, masks,
                        [float(d.score) for d in dets],
-                       [np.asarray(d.mask, bool) for d in dets])
+                       [np.asarray(d.mask, bool) for d in dets], [d.class_name for d in dets])
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
@@ -177,7 +179,7 @@ def _run(rec: Recording, out: Path, detector: Detector, cfg: PipelineConfig,
             if builder is not None:
                 t0 = time.perf_counter()
                 builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
-                               res.objects, res.detector_masks)
+                               res.objects, res.detector_masks, res.classes)
                 res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
             writer.add_frame(f, rec.time(f), res.detections,
                              [object_record(o) for o in res.objects], res.skipped,

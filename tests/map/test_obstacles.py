@@ -420,3 +420,39 @@ def test_the_rest_of_a_target_whose_size_was_fitted_short_is_its_fringe():
     (ob,) = run(replace(CFG, fringe_grown_m=0.0))  # the placed model alone keeps it apart
     assert (ob.mask & rest).sum() > 0.75 * rest.sum() and not (ob.mask & panel).any()
     assert run() == []  # the model grown in W passes through it
+
+
+def test_an_obstacle_far_from_the_plane_of_a_panel_the_fit_skipped_is_not_its_fringe():
+    # a solar panel's face 1.2 m away that the fit did not place, and a bar 0.3 m in
+    # front of it crossing its right edge; the panel's mask bled onto the bar where it
+    # crosses the face, so the bar beyond the mask touches the mask's depth in the
+    # image and in 3-D (f2695703's cable) and, with no model, was the panel's fringe.
+    # The plane of the panel's own points stands 0.3 m from it.
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    x, y = (u - S.K[0, 2]) / S.K[0, 0], (v - S.K[1, 2]) / S.K[1, 1]  # per unit depth
+    face = S.plane_hits(R, [0, 0, -1], [0, 0, 1.2])
+    face[(1.2 * x < -0.45) | (1.2 * x > 0.15) | (1.2 * y < -0.2) | (1.2 * y > 0.45)] = np.inf
+    bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.9])
+    bar[(0.9 * x < -0.2) | (0.9 * x > 0.35) | (np.abs(0.9 * y - 0.1) > 0.03)] = np.inf
+    depth, idx = _frame(face, bar)
+    bled = (idx == 2) & (1.2 * x <= 0.15) & (1.2 * x >= -0.45)
+    panel = (idx == 1) | bled
+    near = cv2.dilate(panel.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    beyond = (idx == 2) & ~near
+    assert beyond.sum() > 200
+
+    def run(classes, cfg=CFG):
+        return residual_obstacles(depth, [panel], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
+                                  cfg, classes=classes).obstacles
+
+    assert run(None) == [] and run(["oru_box"]) == []  # no plate: a fringe as before
+    (ob,) = run(["solar_panel"])
+    assert (ob.mask & beyond).sum() > 0.8 * beyond.sum() and not (ob.mask & panel).any()
+    assert run(["solar_panel"], replace(CFG, fringe_plane_m=0.5)) == []
+    # the rest of the face past a mask that fell short lies on the plane: still a fringe
+    short = (idx == 1) & (1.2 * y <= 0.2)
+    depth, idx = _frame(face)
+    assert residual_obstacles(depth, [short], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                              classes=["solar_panel"]).obstacles == []
+    with pytest.raises(ValueError, match="2 classes but 1 masks"):
+        run(["solar_panel", "oru_box"])

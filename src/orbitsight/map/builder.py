@@ -71,14 +71,16 @@ class MapBuilder:
     def update(self, frame: int, T_world_cam: np.ndarray, depth: DepthFrame,
                target_masks: list[np.ndarray], target_scores: list[float],
                estimates: list[ObjectEstimate],
-               detector_masks: list[np.ndarray] | None = None) -> dict[str, float]:
+               detector_masks: list[np.ndarray] | None = None,
+               classes: list[str] | None = None) -> dict[str, float]:
         """Add one frame; returns its cost in ms: 'fusion' (association, filtering and
         every track's fused estimate), 'obstacles', 'voxel'.
 
         target_masks / target_scores: every detection's refined (H, W) bool mask
         and score; estimates: the frame's fitted objects (world poses set);
         detector_masks: the detections' masks before the min-cut, when known
-        (``ObstacleConfig.own_cut_parts``, for the detections without an estimate)."""
+        (``ObstacleConfig.own_cut_parts``, for the detections without an estimate);
+        classes: the detections' classes, when known (``ObstacleConfig.fringe_plane_m``)."""
         timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
         t0 = time.perf_counter()
         seen = set(self.fusion.update(frame, estimates))
@@ -101,7 +103,7 @@ class MapBuilder:
                 layer, target_masks, target_scores, T_world_cam, self.K, self.dist, known,
                 [m for m in known if m.id not in seen and
                  m.observations >= self.cfg.fusion.min_observations],
-                self.background, self.cfg.obstacles, detector_masks, estimates)
+                self.background, self.cfg.obstacles, detector_masks, estimates, classes)
             ob_cfg = self.cfg.obstacles
             self.background.observe(res.plane_points, res.plane_seen)
             if self.background.planes:

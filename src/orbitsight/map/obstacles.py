@@ -34,6 +34,7 @@ from scipy.spatial import cKDTree
 
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
+from orbitsight.fit.plate import fit_plane
 from orbitsight.map.background import Background, Plane, find_planes, plane_band
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
@@ -187,6 +188,18 @@ class ObstacleConfig:
     from the model; of the 14 others, 10 lay 0.007-0.055 m from it and 4 (points of
     neither a target nor an obstacle) 0.11-0.84 m.  A degraded mask that bleeds onto an
     obstacle lying against a target gives the 3-D contact test the obstacle's own depth."""
+    fringe_plane_m: float = 0.1
+    """... and, for a detection of a ``fringe_plane_classes`` class that the fit did not
+    place, must lie near the plane through the detection's own points: the median
+    distance of its points from that plane (``fit.plate.fit_plane``, 3 cm inliers) at
+    most this, the ``fringe_model_m`` of a plate without a model.  f2695703 (stereo):
+    a cable 0.44-0.79 m in front of a solar panel that no frame placed (no keypoint
+    seen), touching it in the image and, through the panel's mask where it bled onto
+    the cable, in 3-D too, was dropped as the panel's fringe in every frame; the true
+    fringes of skipped panels in f1394401 lay 0.7-0.8 cm from the plane
+    (``scripts/fringe_drops.py``, thirty-fourth session)."""
+    fringe_plane_classes: tuple[str, ...] = ("solar_panel",)
+    """Classes whose own points lie on one plane (a plate) for ``fringe_plane_m``."""
     fringe_grown_m: float = 0.02
     """... or lie on the model grown in one size: the median distance of its points from
     the placed model with one parameter at its catalog maximum at most this.  A size fitted
@@ -396,7 +409,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                        known_planes: Background | list[Plane] = (),
                        cfg: ObstacleConfig = ObstacleConfig(),
                        detector_masks: list[np.ndarray] | None = None,
-                       estimates: list[ObjectEstimate] = ()) -> ResidualFrame:
+                       estimates: list[ObjectEstimate] = (),
+                       classes: list[str] | None = None) -> ResidualFrame:
     """The residual layer of one frame and its obstacle clusters.
 
     depth: the frame's DepthFrame (left camera); target_masks: (H, W) bool refined
@@ -409,13 +423,16 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     (``ObstacleConfig.own_cut_parts``); estimates: the models placed from this frame's
     detections (``ObjectEstimate.detection`` indexes the masks), whose fringes lie near
     them or near them grown in one size (``ObstacleConfig.fringe_model_m``,
-    ``fringe_grown_m``).
+    ``fringe_grown_m``); classes: the detections' classes, in the same order (a plate
+    the fit did not place keeps its fringes near its plane, ``fringe_plane_m``).
     """
     h, w = depth.depth.shape
     if len(target_masks) != len(target_scores):
         raise ValueError(f"{len(target_masks)} masks but {len(target_scores)} scores")
     if detector_masks is not None and len(detector_masks) != len(target_masks):
         raise ValueError(f"{len(detector_masks)} detector masks but {len(target_masks)} masks")
+    if classes is not None and len(classes) != len(target_masks):
+        raise ValueError(f"{len(classes)} classes but {len(target_masks)} masks")
     for m in [*target_masks, *(detector_masks or [])]:
         if m.shape != (h, w):
             raise ValueError(f"target mask shape {m.shape} differs from depth shape {(h, w)}")
@@ -494,6 +511,11 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         return out
 
     placed = {e.detection: e for e in estimates if 0 <= e.detection < len(target_masks)}
+    for k, c in enumerate(classes or ()):
+        if c in cfg.fringe_plane_classes and k not in placed:
+            own = depth.points_cam[target_masks[k] & valid]
+            if len(own) >= cfg.min_cluster_voxels:
+                placed[k] = _Plate(*fit_plane(own.astype(np.float64), 0.03)[:2])
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
                           blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg,
                           placed)
@@ -503,7 +525,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
               depth: DepthFrame, fx: float, cfg: ObstacleConfig,
-              placed: dict[int, ObjectEstimate]) -> int | None:
+              placed: dict[int, ObjectEstimate | _Plate]) -> int | None:
     """Index of the confident detection this cluster is a fringe of, if any.
 
     A fringe touches the detection's mask in the image (directly, or through
@@ -514,7 +536,9 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     occluder in front, something behind, or something beside the target in the image
     only is not a fringe; nor is a cluster that lies far from the model placed from the
     detection in this frame and from that model grown in any one size (``placed``:
-    detection index -> estimate; ``ObstacleConfig.fringe_model_m``, ``fringe_grown_m``)."""
+    detection index -> estimate; ``ObstacleConfig.fringe_model_m``, ``fringe_grown_m``),
+    or, for a plate the fit did not place (``placed``: index -> its ``_Plate``), far
+    from the plane of its own points (``fringe_plane_m``)."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
@@ -573,11 +597,23 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
                 continue
         # a fringe by the image and 3-D tests; the model placed from the detection, if
         # any, is tested last (its signed distances cost the most)
-        if k in placed and len(own) and not _near_model(placed[k], own, cfg.fringe_model_m,
-                                                        cfg.fringe_grown_m):
-            continue  # the target's placed model stands far from it: something else
+        if k in placed and len(own):
+            at = placed[k]
+            if isinstance(at, _Plate):
+                if np.median(np.abs((own - at.origin) @ at.normal)) > cfg.fringe_plane_m:
+                    continue  # far from the plate's plane: something else
+            elif not _near_model(at, own, cfg.fringe_model_m, cfg.fringe_grown_m):
+                continue  # the target's placed model stands far from it: something else
         return k
     return None
+
+
+@dataclass(frozen=True)
+class _Plate:
+    """Where a plate the fit did not place lies: the plane of its own points (camera)."""
+
+    origin: np.ndarray
+    normal: np.ndarray
 
 
 def _near_model(estimate: ObjectEstimate, points_cam: np.ndarray, dist_m: float,
@@ -653,7 +689,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
 
 def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
                  confident, fx: float, cfg: ObstacleConfig,
-                 placed: dict[int, ObjectEstimate]) -> list[ObstacleObservation]:
+                 placed: dict[int, ObjectEstimate | _Plate]) -> list[ObstacleObservation]:
     """Each small cluster (``pieces``: points, mask, median depth, pixels) joins the
     obstacle cluster it shares a nearer target with: the target touches both in the
     image (within the dilation band that keeps clusters off it) and lies in front of
