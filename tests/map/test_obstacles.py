@@ -456,3 +456,36 @@ def test_an_obstacle_far_from_the_plane_of_a_panel_the_fit_skipped_is_not_its_fr
                               classes=["solar_panel"]).obstacles == []
     with pytest.raises(ValueError, match="2 classes but 1 masks"):
         run(["solar_panel", "oru_box"])
+
+
+def test_an_obstacle_far_from_the_line_of_a_rail_the_fit_skipped_is_not_its_fringe():
+    # a handrail's bar 1.2 m away that the fit did not place, and a plate 0.3 m in front
+    # of it just below it in the image, onto which the rail's mask bled along its side
+    # (f1294301's bracket): without a model it was the rail's fringe; the line of the
+    # rail's own points stands 0.3 m from it.  The rest of the bar past a mask that fell
+    # short lies on the line.
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    x, y = (u - S.K[0, 2]) / S.K[0, 0], (v - S.K[1, 2]) / S.K[1, 1]  # per unit depth
+    rail = S.plane_hits(R, [0, 0, -1], [0, 0, 1.2])
+    rail[(1.2 * x < -0.5) | (1.2 * x > 0.1) | (np.abs(1.2 * y - 0.1) > 0.03)] = np.inf
+    plate = S.plane_hits(R, [0, 0, -1], [0, 0, 0.9])
+    plate[(x < -0.35) | (x > 0.0) | (y < 0.1) | (y > 0.2)] = np.inf
+    depth, idx = _frame(rail, plate)
+    bar = (idx == 1) | ((idx == 2) & (y < 0.125))
+    assert (bar & (idx == 2)).sum() < 0.5 * (idx == 1).sum()  # it bled a little
+    near = cv2.dilate(bar.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    beyond = (idx == 2) & ~near
+    assert beyond.sum() > 100
+
+    def run(classes, cfg=CFG):
+        return residual_obstacles(depth, [bar], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
+                                  cfg, classes=classes).obstacles
+
+    assert run(None) == [] and run(["fuel_tank"]) == []  # no bar: a fringe as before
+    (ob,) = run(["handrail"])
+    assert (ob.mask & beyond).sum() > 0.8 * beyond.sum() and not (ob.mask & bar).any()
+    assert run(["handrail"], replace(CFG, fringe_line_m=0.5)) == []
+    depth, idx = _frame(rail)
+    short = (idx == 1) & (1.2 * x <= -0.1)
+    assert residual_obstacles(depth, [short], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
+                              classes=["handrail"]).obstacles == []

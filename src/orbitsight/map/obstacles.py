@@ -200,6 +200,16 @@ class ObstacleConfig:
     (``scripts/fringe_drops.py``, thirty-fourth session)."""
     fringe_plane_classes: tuple[str, ...] = ("solar_panel",)
     """Classes whose own points lie on one plane (a plate) for ``fringe_plane_m``."""
+    fringe_line_m: float = 0.2
+    """... and, for a detection of a ``fringe_line_classes`` class that the fit did not
+    place, near the line through the detection's own points (a rail: its bar, the
+    standoffs at most 0.10 m below it): the median distance of its points from that line
+    at most this, ``fringe_model_m`` plus the catalog's highest standoff.  f1294301
+    (stereo): a bracket 0.46-0.57 m off the line of a handrail that the fit did not
+    place was dropped as the rail's fringe in most frames; the rail's true fringes lay
+    2.2 cm from it (``scripts/fringe_drops.py``, thirty-fourth session)."""
+    fringe_line_classes: tuple[str, ...] = ("handrail",)
+    """Classes whose own points lie along one line (a bar) for ``fringe_line_m``."""
     fringe_grown_m: float = 0.02
     """... or lie on the model grown in one size: the median distance of its points from
     the placed model with one parameter at its catalog maximum at most this.  A size fitted
@@ -512,10 +522,15 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
 
     placed = {e.detection: e for e in estimates if 0 <= e.detection < len(target_masks)}
     for k, c in enumerate(classes or ()):
-        if c in cfg.fringe_plane_classes and k not in placed:
-            own = depth.points_cam[target_masks[k] & valid]
-            if len(own) >= cfg.min_cluster_voxels:
-                placed[k] = _Plate(*fit_plane(own.astype(np.float64), 0.03)[:2])
+        if k in placed or c not in cfg.fringe_plane_classes + cfg.fringe_line_classes:
+            continue
+        own = depth.points_cam[target_masks[k] & valid].astype(np.float64)
+        if len(own) < cfg.min_cluster_voxels:
+            continue
+        if c in cfg.fringe_plane_classes:
+            placed[k] = _Plate(*fit_plane(own, 0.03)[:2])
+        else:
+            placed[k] = _Bar(*_fit_line(own))
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
                           blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg,
                           placed)
@@ -525,7 +540,7 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
 
 def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks, confident,
               depth: DepthFrame, fx: float, cfg: ObstacleConfig,
-              placed: dict[int, ObjectEstimate | _Plate]) -> int | None:
+              placed: dict[int, ObjectEstimate | _Plate | _Bar]) -> int | None:
     """Index of the confident detection this cluster is a fringe of, if any.
 
     A fringe touches the detection's mask in the image (directly, or through
@@ -537,8 +552,9 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
     only is not a fringe; nor is a cluster that lies far from the model placed from the
     detection in this frame and from that model grown in any one size (``placed``:
     detection index -> estimate; ``ObstacleConfig.fringe_model_m``, ``fringe_grown_m``),
-    or, for a plate the fit did not place (``placed``: index -> its ``_Plate``), far
-    from the plane of its own points (``fringe_plane_m``)."""
+    or, for a plate or a bar the fit did not place (``placed``: index -> its ``_Plate`` or
+    ``_Bar``), far from the plane or line of its own points (``fringe_plane_m``,
+    ``fringe_line_m``)."""
     zimg = depth.depth
     pad = 4 * cfg.touch_px + 2
     rows_cl, cols_cl = mask.any(axis=1), mask.any(axis=0)
@@ -602,6 +618,9 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
             if isinstance(at, _Plate):
                 if np.median(np.abs((own - at.origin) @ at.normal)) > cfg.fringe_plane_m:
                     continue  # far from the plate's plane: something else
+            elif isinstance(at, _Bar):
+                if np.median(at.distance(own)) > cfg.fringe_line_m:
+                    continue  # far from the bar's line: something else
             elif not _near_model(at, own, cfg.fringe_model_m, cfg.fringe_grown_m):
                 continue  # the target's placed model stands far from it: something else
         return k
@@ -614,6 +633,34 @@ class _Plate:
 
     origin: np.ndarray
     normal: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Bar:
+    """Where a bar the fit did not place lies: the line of its own points (camera)."""
+
+    origin: np.ndarray
+    axis: np.ndarray
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        q = points - self.origin
+        return np.linalg.norm(q - np.outer(q @ self.axis, self.axis), axis=1)
+
+
+def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of the (N, 3) points' principal axis, fitted again, three
+    times, on the points within 3 median distances (at least 2 cm) of the last: the bulk
+    of a bar's points, not what its mask bled onto."""
+    keep = np.ones(len(points), bool)
+    for _ in range(3):
+        c = points[keep].mean(axis=0)
+        a = np.linalg.svd(points[keep] - c, full_matrices=False)[2][0]
+        d = _Bar(c, a).distance(points)
+        nxt = d <= max(3.0 * float(np.median(d[keep])), 0.02)
+        if nxt.sum() < 3:
+            break
+        keep = nxt
+    return c, a
 
 
 def _near_model(estimate: ObjectEstimate, points_cam: np.ndarray, dist_m: float,
@@ -689,7 +736,7 @@ def _clusters(depth, vs, us, P_world, blocked, blocked_full, target_masks, targe
 
 def _join_pieces(obs: list[ObstacleObservation], pieces, depth: DepthFrame, target_masks,
                  confident, fx: float, cfg: ObstacleConfig,
-                 placed: dict[int, ObjectEstimate | _Plate]) -> list[ObstacleObservation]:
+                 placed: dict[int, ObjectEstimate | _Plate | _Bar]) -> list[ObstacleObservation]:
     """Each small cluster (``pieces``: points, mask, median depth, pixels) joins the
     obstacle cluster it shares a nearer target with: the target touches both in the
     image (within the dilation band that keeps clusters off it) and lies in front of
