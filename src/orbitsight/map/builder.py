@@ -80,7 +80,8 @@ class MapBuilder:
         and score; estimates: the frame's fitted objects (world poses set);
         detector_masks: the detections' masks before the min-cut, when known
         (``ObstacleConfig.own_cut_parts``, for the detections without an estimate);
-        classes: the detections' classes, when known (``ObstacleConfig.fringe_plane_m``)."""
+        classes: the detections' classes, when known (``ObstacleConfig.fringe_plane_m``,
+        ``fringe_line_m``)."""
         timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
         t0 = time.perf_counter()
         seen = set(self.fusion.update(frame, estimates))

@@ -433,8 +433,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     (``ObstacleConfig.own_cut_parts``); estimates: the models placed from this frame's
     detections (``ObjectEstimate.detection`` indexes the masks), whose fringes lie near
     them or near them grown in one size (``ObstacleConfig.fringe_model_m``,
-    ``fringe_grown_m``); classes: the detections' classes, in the same order (a plate
-    the fit did not place keeps its fringes near its plane, ``fringe_plane_m``).
+    ``fringe_grown_m``); classes: the detections' classes, in the same order (a plate or
+    a bar the fit did not place keeps its fringes near its plane or line,
+    ``fringe_plane_m``, ``fringe_line_m``).
     """
     h, w = depth.depth.shape
     if len(target_masks) != len(target_scores):
