@@ -27,9 +27,9 @@ def _frame(*extra):
 CFG = ObstacleConfig()
 
 
-def _run(depth, masks=(), scores=(), models=(), hidden=(), planes=(), cfg=CFG):
+def _run(depth, masks=(), scores=(), models=(), hidden=(), planes=(), cfg=CFG, **kw):
     return residual_obstacles(depth, list(masks), list(scores), np.eye(4), S.K, S.DIST,
-                              list(models), list(hidden), list(planes), cfg)
+                              list(models), list(hidden), list(planes), cfg, **kw)
 
 
 def test_panel_alone_is_background_and_gives_no_obstacle():
@@ -442,8 +442,7 @@ def test_an_obstacle_far_from_the_plane_of_a_panel_the_fit_skipped_is_not_its_fr
     assert beyond.sum() > 200
 
     def run(classes, cfg=CFG):
-        return residual_obstacles(depth, [panel], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
-                                  cfg, classes=classes).obstacles
+        return _run(depth, [panel], [1.0], cfg=cfg, classes=classes).obstacles
 
     assert run(None) == [] and run(["oru_box"]) == []  # no plate: a fringe as before
     (ob,) = run(["solar_panel"])
@@ -452,8 +451,7 @@ def test_an_obstacle_far_from_the_plane_of_a_panel_the_fit_skipped_is_not_its_fr
     # the rest of the face past a mask that fell short lies on the plane: still a fringe
     short = (idx == 1) & (1.2 * y <= 0.2)
     depth, idx = _frame(face)
-    assert residual_obstacles(depth, [short], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
-                              classes=["solar_panel"]).obstacles == []
+    assert _run(depth, [short], [1.0], classes=["solar_panel"]).obstacles == []
     with pytest.raises(ValueError, match="2 classes but 1 masks"):
         run(["solar_panel", "oru_box"])
 
@@ -478,8 +476,7 @@ def test_an_obstacle_far_from_the_line_of_a_rail_the_fit_skipped_is_not_its_frin
     assert beyond.sum() > 100
 
     def run(classes, cfg=CFG):
-        return residual_obstacles(depth, [bar], [1.0], np.eye(4), S.K, S.DIST, [], [], [],
-                                  cfg, classes=classes).obstacles
+        return _run(depth, [bar], [1.0], cfg=cfg, classes=classes).obstacles
 
     assert run(None) == [] and run(["fuel_tank"]) == []  # no bar: a fringe as before
     (ob,) = run(["handrail"])
@@ -487,5 +484,4 @@ def test_an_obstacle_far_from_the_line_of_a_rail_the_fit_skipped_is_not_its_frin
     assert run(["handrail"], replace(CFG, fringe_line_m=0.5)) == []
     depth, idx = _frame(rail)
     short = (idx == 1) & (1.2 * x <= -0.1)
-    assert residual_obstacles(depth, [short], [1.0], np.eye(4), S.K, S.DIST, [], [], [], CFG,
-                              classes=["handrail"]).obstacles == []
+    assert _run(depth, [short], [1.0], classes=["handrail"]).obstacles == []

@@ -529,9 +529,9 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
         if len(own) < cfg.min_cluster_voxels:
             continue
         if c in cfg.fringe_plane_classes:
-            placed[k] = _Plate(*fit_plane(own, 0.03)[:2])
+            placed[k] = _Plate(*fit_plane(own, 0.03)[:2], cfg.fringe_plane_m)
         else:
-            placed[k] = _Bar(*_fit_line(own))
+            placed[k] = _Bar(*_fit_line(own), cfg.fringe_line_m)
     obstacles = _clusters(depth, vs[keep], us[keep], P_world[keep], targets | background,
                           blocked_full, target_masks, target_scores, hidden, T_world_cam, K, cfg,
                           placed)
@@ -616,32 +616,36 @@ def _fringe_of(mask: np.ndarray, z_cluster: float, n_cluster: int, target_masks,
         # any, is tested last (its signed distances cost the most)
         if k in placed and len(own):
             at = placed[k]
-            if isinstance(at, _Plate):
-                if np.median(np.abs((own - at.origin) @ at.normal)) > cfg.fringe_plane_m:
-                    continue  # far from the plate's plane: something else
-            elif isinstance(at, _Bar):
-                if np.median(at.distance(own)) > cfg.fringe_line_m:
-                    continue  # far from the bar's line: something else
-            elif not _near_model(at, own, cfg.fringe_model_m, cfg.fringe_grown_m):
-                continue  # the target's placed model stands far from it: something else
+            if isinstance(at, ObjectEstimate):
+                if not _near_model(at, own, cfg.fringe_model_m, cfg.fringe_grown_m):
+                    continue  # the target's placed model stands far from it: something else
+            elif np.median(at.distance(own)) > at.limit_m:
+                continue  # far from the skipped plate's plane or bar's line: something else
         return k
     return None
 
 
 @dataclass(frozen=True)
 class _Plate:
-    """Where a plate the fit did not place lies: the plane of its own points (camera)."""
+    """Where a plate the fit did not place lies: the plane of its own points (camera);
+    its fringes lie within ``limit_m`` of it."""
 
     origin: np.ndarray
     normal: np.ndarray
+    limit_m: float = float("inf")
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        return np.abs((points - self.origin) @ self.normal)
 
 
 @dataclass(frozen=True)
 class _Bar:
-    """Where a bar the fit did not place lies: the line of its own points (camera)."""
+    """Where a bar the fit did not place lies: the line of its own points (camera);
+    its fringes lie within ``limit_m`` of it."""
 
     origin: np.ndarray
     axis: np.ndarray
+    limit_m: float = float("inf")
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         q = points - self.origin
