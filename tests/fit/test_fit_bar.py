@@ -180,6 +180,6 @@ def test_inconsistent_or_uncatalogued_bars_are_refused():
 
 def test_the_map_keeps_a_rails_seen_end_when_its_length_grows():
     assert lower_bounds("handrail", ("+x",)) == {"A"}
-    assert lower_bounds("oru_box", ("+x",)) == frozenset()
+    assert lower_bounds("grapple_fixture", ("+x",)) == frozenset()  # a class with no sides
     T = keep_seen_sides("handrail", EYE, {"A": 0.4, "S": 0.08}, {"A": 0.6, "S": 0.08}, ("-x",))
     assert T[0, 3] == pytest.approx(-0.1)  # the +x end stays at 0.2 + the overhang

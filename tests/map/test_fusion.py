@@ -311,6 +311,31 @@ def test_a_parameter_no_frame_measured_is_listed_with_the_catalogs_spread():
         assert o.param_std["D"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_box_height_left_at_its_guess_keeps_the_face_seen_where_it_was_seen():
+    # f1494502d: 20 of 55 frames saw the box on its handle face alone, H left at the
+    # catalog's middle (0.25 against 0.17), their centre 4 cm deep; the face seen stays
+    rng = np.random.default_rng(4)
+    T = S.pose([0.2, -0.1, 1.4], [0.3, 0.2, -0.1])
+    true, guess = {"L": 0.5, "W": 0.3, "H": 0.21}, {"L": 0.5, "W": 0.3, "H": 0.25}
+    fusion, off = ObjectFusion(), []
+    for f in range(30):
+        Tf = T.copy()
+        Tf[:3, 3] += rng.normal(size=3) * 0.005
+        e = S.estimate("oru_box", Tf, params=true)
+        if f % 3 == 0:  # the handle face (+z) where it is, the box 4 cm deeper behind it
+            Tf[:3, 3] -= T[:3, 2] * 0.5 * (guess["H"] - true["H"])
+            e = S.estimate("oru_box", Tf, params=guess)
+            e.extra["unmeasured"], e.extra["guessed_sides"] = ("H",), ["-z"]
+        off.append(Tf[:3, 3] - T[:3, 3])
+        fusion.update(f, [e])
+    (o,) = fusion.objects()
+    assert o.params["H"] == pytest.approx(0.21, abs=1e-6) and o.unmeasured == ()
+    # the guesses' centres, 2 cm deep, would pull the mean about 7 mm off
+    assert np.linalg.norm(np.mean(off, axis=0)) > 0.005
+    assert np.linalg.norm(o.T_world_obj[:3, 3] - T[:3, 3]) < 0.003
+    assert o.lower_bounds == ()  # a guessed side bounds nothing
+
+
 def test_a_few_frames_that_saw_the_part_outweigh_many_guesses():
     # f2195203's dish: its feed seen in 9 of 60 frames, F the catalog's middle (0.425) in
     # the rest; 5 frames that saw the part are enough (FusionConfig.part_min_measured),

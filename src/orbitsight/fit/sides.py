@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 SIDE_PARAMS: dict[str, dict[str, str]] = {
+    "oru_box": {"x": "L", "y": "W", "z": "H"},
     "solar_panel": {"x": "L", "y": "W"},
     "handrail": {"x": "A"},
     "fuel_tank": {"z": "C"},
@@ -21,7 +22,9 @@ SIDE_PARAMS: dict[str, dict[str, str]] = {
 """Per class, the parameter measured between the two sides of each axis: a panel's
 length and width; a handrail's distance between its standoffs, which its bar
 overhangs by the same amount at both ends; a fuel tank's cylinder length, between its
-two domes (seen from one end, ``FitConfig.open_ends``)."""
+two domes (seen from one end, ``FitConfig.open_ends``); an ORU box's three sizes, none
+of them ever open, whose side seen the map keeps when a fit left one of them unmeasured
+(``extra['guessed_sides']``, ``fit.object``)."""
 
 
 def lower_bounds(class_name: str, open_sides) -> frozenset[str]:

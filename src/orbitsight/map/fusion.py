@@ -157,6 +157,11 @@ class Observation:
     (``ObjectEstimate.extra['open_sides']``: ``fit.plate``, ``fit.bar``): its parameters
     along them are lower bounds, and its sides seen stay where they were seen when the
     fused parameters move them."""
+    guessed_sides: frozenset[str] = frozenset()
+    """The sides away from the points seen along a parameter the fit left at its guess
+    (``ObjectEstimate.extra['guessed_sides']``, ``fit.object._left_at_start``): the side
+    seen stays where it was seen when the fused parameter moves it, as for
+    ``open_sides``, but the guess is no lower bound."""
 
 
 @lru_cache(maxsize=64)
@@ -412,6 +417,8 @@ class Track:
         if o.open_sides:
             T = keep_seen_sides(self.class_name, T, o.params, params, o.open_sides,
                                 grow_only=self.class_name in cfg.grow_only_sides)
+        if o.guessed_sides:  # a guess is no extent seen: moved whether it grows or not
+            T = keep_seen_sides(self.class_name, T, o.params, params, o.guessed_sides)
         spec = SUPPORT_PARAM.get(self.class_name)
         if spec is not None:
             T = keep_seen_part(self.class_name, T, o.params[spec.param], params[spec.param])
@@ -443,7 +450,8 @@ class ObjectFusion:
             frame, np.asarray(e.T_world_obj, np.float64), dict(e.params), float(e.score),
             float(e.score) / rng ** self.cfg.range_power,
             frozenset(e.extra.get("unmeasured", ())),
-            frozenset(e.extra.get("open_sides", ())))
+            frozenset(e.extra.get("open_sides", ())),
+            frozenset(e.extra.get("guessed_sides", ())))
 
     def cost_matrix(self, frame: int, estimates: list[ObjectEstimate]) -> np.ndarray:
         """(E, T) association costs; _BIG outside the gate or across classes.  An
