@@ -266,20 +266,22 @@ class FitConfig:
     the rule without the pair exemption flagged 147 of 1370 tank estimates, C off by 75
     mm at the median against 6 mm for the others, and 64 of the 83 more than 10 cm off
     (docs/fitting.md section 7, *A fuel tank seen from one end*)."""
-    reach: tuple[tuple[str, float, float], ...] = (("solar_panel", 0.03, 0.02),)
-    """(class, band m, share): a size of the class (``fit.sides.SIDE_PARAMS``) that no
-    keypoint distance measured is measured by the cloud only where at least ``share`` of
-    the refined points lie within ``band`` of each of the two edges it spans; else
+    reach: tuple[tuple[str, float, float, float], ...] = (("solar_panel", 0.03, 0.02, 0.1),)
+    """(class, band m, share, near): a size of the class (``fit.sides.SIDE_PARAMS``) that
+    no keypoint distance measured and that the joint fit left within ``near`` of its
+    range from its start is measured by the cloud only where at least ``share`` of the
+    refined points lie within ``band`` of each of the two edges it spans; else
     ``extra['unmeasured']`` names it and ``extra['guessed_sides']`` the edge not reached
     (``_left_at_start``).  A solar panel cut by the image border with only its hinge-side
     keypoints seen has its length pulled a little off the catalog's middle by the points
     near the border (f3296403d: L 1.095 and 1.099 m against 0.808, 143 mm off).  On
     every 4th frame of the 102 map runs with a box or a panel (thirty-fifth session,
-    docs/fitting.md section 12) the rule named 41 panel sizes the start rule had not,
-    L 4.2 % and W 4.9 % off at the median (39 % and 22 % of them over 10 %) against 1.5
-    and 1.6 % (4 % and 2 %) for the sizes still measured; for boxes it named 78 more,
-    2-4 % off against 1-2 % (H over 10 % in 20 % against 12 %): too close to the measured
-    ones to tell apart, so boxes have the start rule alone."""
+    docs/fitting.md section 12), of the panel sizes that the start rule had not named
+    and whose edges the points do not both reach, the 10 lengths within a tenth of the
+    range from the start were 16 % off at the median (9 over 10 %) and the 14 farther
+    1.7 % (1 over 10 %), which the cloud did measure; widths were about 5 % off either
+    way.  For boxes the edge test alone named sizes 2-4 % off against 1-2 % for the
+    rest, too close to tell apart: boxes have the start rule alone."""
     part_border_px: int = 10
     """... and a fit that puts the keypoint within this of the image border, or outside
     the image, measured only the part in view (over the 82 map runs, dish fits with F
@@ -694,26 +696,28 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
                    pts: np.ndarray, cfg: FitConfig, extra: dict) -> dict:
     """``extra`` with ``unmeasured`` naming the parameters that no keypoint distance
     measured (``by_keypoints``, ``size_from_keypoints``) and that the joint fit left at
-    their ``start``, the catalog's middle, or (``FitConfig.reach``) whose two edges the
-    refined points ``pts`` do not both reach: nothing measured them.  An ORU box seen on
-    its handle face alone keeps its height at the start (its keypoints seen all lie on
-    that face, and the face's points fix where the face is, not how deep the box is
-    behind it); a solar panel cut by the image border with only its hinge-side
-    keypoints seen, its length.  Over the 158 map runs of the thirty-fifth session 486
-    estimates had a box's H, L or W or a panel's L exactly at the middle; at the median
-    over their runs the parameter 13-36 % off against 1.5-3.7 % for the same runs' other
-    estimates of the class, the centre 20-148 mm against 8-16 mm (docs/fitting.md
-    section 12).  Where the points reach one of the faces such a parameter spans
-    (``fit.sides.SIDE_PARAMS``) and not the other, ``guessed_sides`` names the other: the
-    map keeps the face seen in place when it fuses the parameter from other frames
-    (``map.fusion``); unlike ``open_sides`` it says nothing of a lower bound."""
+    their ``start``, the catalog's middle, or (``FitConfig.reach``) near it with their
+    two edges not both reached by the refined points ``pts``: nothing measured them.  An
+    ORU box seen on its handle face alone keeps its height at the start (its keypoints
+    seen all lie on that face, and the face's points fix where the face is, not how deep
+    the box is behind it); a solar panel cut by the image border with only its
+    hinge-side keypoints seen, its length.  Over the 158 map runs of the thirty-fifth
+    session 486 estimates had a box's H, L or W or a panel's L exactly at the middle; at
+    the median over their runs the parameter 13-36 % off against 1.5-3.7 % for the same
+    runs' other estimates of the class, the centre 20-148 mm against 8-16 mm
+    (docs/fitting.md section 12).  Where the points reach one of the faces such a
+    parameter spans (``fit.sides.SIDE_PARAMS``) and not the other, ``guessed_sides``
+    names the other: the map keeps the face seen in place when it fuses the parameter
+    from other frames (``map.fusion``); unlike ``open_sides`` it says nothing of a lower
+    bound."""
     names = tpl.param_names
     span = np.array([np.subtract(*tpl.param_ranges[n][::-1]) for n in names])
     moved = np.abs([best.params[n] - start[n] for n in names]) > 1e-6 * span
     free = {n for n, k in zip(names, by_keypoints, strict=True) if not k}
     left = [n for n, m in zip(names, moved, strict=True) if n in free and not m]
-    spec = [(band, share) for cls, band, share in cfg.reach if cls == tpl.name]
-    band, share = spec[0] if spec else _SIDE_REACH
+    spec = [(band, share, near) for cls, band, share, near in cfg.reach if cls == tpl.name]
+    band, share, near = spec[0] if spec else (*_SIDE_REACH, 0.0)
+    close = np.abs([best.params[n] - start[n] for n in names]) <= near * span
     T = best.T_cam_obj
     q = (pts - T[:3, 3]) @ T[:3, :3]
     open_axes = {s[1] for s in extra.get("open_sides", ())}
@@ -723,7 +727,7 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
             continue
         c, half = q[:, "xyz".index(axis)], 0.5 * best.params[name]
         reached = [np.mean(sign * c > half - band) >= share for sign in (-1.0, 1.0)]
-        if spec and not all(reached) and name not in left:
+        if spec and close[names.index(name)] and not all(reached) and name not in left:
             left.append(name)
         if name in left and reached[0] != reached[1]:
             sides.append(("+" if reached[0] else "-") + axis)
