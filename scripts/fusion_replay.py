@@ -32,7 +32,8 @@ from orbitsight.structures import ObjectEstimate
 def _estimates(frame: dict) -> list[ObjectEstimate]:
     return [ObjectEstimate(o["class"], 0, o["score"], o["params"], np.asarray(o["T_cam_obj"]),
                            np.asarray(o["T_world_obj"]), o["detection"],
-                           extra={k: o[k] for k in ("open_sides", "unmeasured") if k in o})
+                           extra={k: o[k] for k in ("open_sides", "unmeasured", "guessed_sides")
+                                  if k in o})
             for o in frame["objects"]]
 
 

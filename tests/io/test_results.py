@@ -24,8 +24,10 @@ def test_a_record_holds_the_formats_fields_and_is_json():
     assert json.loads(json.dumps(rec)) == rec
 
 
-def test_a_record_names_the_parameters_the_fit_did_not_measure_and_the_open_sides():
+def test_a_record_names_the_parameters_the_fit_did_not_measure_and_the_sides_unseen():
     rec = object_record(_estimate(rim=True, unmeasured=("F",)))
     assert rec["unmeasured"] == ["F"] and "open_sides" not in rec
     rec = object_record(_estimate(outline=True, open_sides=["-x"], unmeasured=("A",)))
     assert rec["open_sides"] == ["-x"] and rec["unmeasured"] == ["A"]
+    rec = object_record(_estimate(unmeasured=("H",), guessed_sides=["-z"]))
+    assert rec["guessed_sides"] == ["-z"] and "open_sides" not in rec
