@@ -78,3 +78,12 @@ def test_a_panel_cut_by_the_border_names_its_length_unmeasured_where_the_cloud_m
     else:  # moved off the catalog's middle by the cloud, yet no edge of it seen there
         assert est.params["L"] != pytest.approx(1.1, abs=0.01)
         assert "L" in est.extra["unmeasured"] and est.extra["guessed_sides"] == ["+x"]
+
+
+def test_a_box_placed_from_its_cloud_names_the_height_it_left_at_its_start():
+    # two keypoints with depth, a diagonal of the handle face: the cloud-only fit, which
+    # moves H by a few micrometres at most from the catalog's middle
+    est, _ = _fit_box(H=0.18, tilt_deg=0.0, keep=("c001", "c111"))
+    assert est.extra.get("cloud_only")
+    assert est.params["H"] == pytest.approx(0.25, abs=2e-5)
+    assert "H" in est.extra["unmeasured"] and est.extra["guessed_sides"] == ["-z"]

@@ -78,6 +78,13 @@ CLOUD_ONLY_CLASSES = ("oru_box", "grapple_fixture", "handrail", "fuel_tank", "an
 CLOUD_ONLY_SENSOR_CLASSES = CLOUD_ONLY_CLASSES
 
 
+#: A size within this share of its catalog range from its start was left there by the
+#: fit (``_left_at_start``), as no measurement lands that close by chance: over the 164
+#: map runs' box heights not named unmeasured after the keypoint-fit rule, 86 lay within
+#: 1e-6 of the range from the middle (all cloud-only fits), 4 more within 1e-4, 13 more
+#: within 1e-3, of about 4 200.
+_START_TOL = 1e-4
+
 #: (band m, share) with which ``_left_at_start`` tells the face of a guessed size that
 #: the refined points reach, for a class not in ``FitConfig.reach``.
 _SIDE_REACH = (0.03, 0.02)
@@ -712,7 +719,7 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
     bound."""
     names = tpl.param_names
     span = np.array([np.subtract(*tpl.param_ranges[n][::-1]) for n in names])
-    moved = np.abs([best.params[n] - start[n] for n in names]) > 1e-6 * span
+    moved = np.abs([best.params[n] - start[n] for n in names]) > _START_TOL * span
     free = {n for n, k in zip(names, by_keypoints, strict=True) if not k}
     left = [n for n, m in zip(names, moved, strict=True) if n in free and not m]
     spec = [(band, share, near) for cls, band, share, near in cfg.reach if cls == tpl.name]
@@ -1000,9 +1007,9 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     if depth_share < min_share:
         return Skip(f"{few}, and depth on {100 * depth_share:.0f} % of the mask (the "
                     f"cloud-only fit of {tpl.name} needs {100 * min_share:.0f} %)", index)
-    params = tpl.default_params()
+    params, by_keypoints = tpl.default_params(), np.zeros(len(tpl.param_names), bool)
     if n >= 2:
-        params, _ = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
+        params, by_keypoints = size_from_keypoints(tpl.name, obs, valid, weight, cfg=cfg.size)
     sub = subsample(pts, cfg.joint.max_points, cfg.joint.seed)
     # the starts are scored, and the brief fits chosen, on more points than a fit uses:
     # with 0-1 keypoints the hypotheses are close, and 200 points decide by chance
@@ -1080,6 +1087,7 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
             first_med = med
         wrong.append(why)
         refused += [b.T_cam_obj, best.T_cam_obj]
+    extra = _left_at_start(tpl, best, params, by_keypoints, pts, cfg, extra)
     used = [name for name, u in zip(tpl.keypoint_names, valid_r, strict=True) if u]
     depth_used = [name for name, u in zip(tpl.keypoint_names, valid, strict=True) if u]
     return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
