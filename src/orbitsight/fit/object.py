@@ -719,12 +719,11 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
     bound."""
     names = tpl.param_names
     span = np.array([np.subtract(*tpl.param_ranges[n][::-1]) for n in names])
-    moved = np.abs([best.params[n] - start[n] for n in names]) > _START_TOL * span
+    off = np.abs([best.params[n] - start[n] for n in names]) / span  # share of the range
     free = {n for n, k in zip(names, by_keypoints, strict=True) if not k}
-    left = [n for n, m in zip(names, moved, strict=True) if n in free and not m]
+    left = [n for n, o in zip(names, off, strict=True) if n in free and o <= _START_TOL]
     spec = [(band, share, near) for cls, band, share, near in cfg.reach if cls == tpl.name]
     band, share, near = spec[0] if spec else (*_SIDE_REACH, 0.0)
-    close = np.abs([best.params[n] - start[n] for n in names]) <= near * span
     T = best.T_cam_obj
     q = (pts - T[:3, 3]) @ T[:3, :3]
     open_axes = {s[1] for s in extra.get("open_sides", ())}
@@ -734,7 +733,7 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
             continue
         c, half = q[:, "xyz".index(axis)], 0.5 * best.params[name]
         reached = [np.mean(sign * c > half - band) >= share for sign in (-1.0, 1.0)]
-        if spec and close[names.index(name)] and not all(reached) and name not in left:
+        if spec and off[names.index(name)] <= near and not all(reached) and name not in left:
             left.append(name)
         if name in left and reached[0] != reached[1]:
             sides.append(("+" if reached[0] else "-") + axis)
