@@ -721,6 +721,8 @@ def _left_at_start(tpl, best: JointResult, start: dict[str, float], by_keypoints
     span = np.array([np.subtract(*tpl.param_ranges[n][::-1]) for n in names])
     off = np.abs([best.params[n] - start[n] for n in names]) / span  # share of the range
     free = {n for n, k in zip(names, by_keypoints, strict=True) if not k}
+    if not free:  # the keypoints measured every size (most fits)
+        return extra
     left = [n for n, o in zip(names, off, strict=True) if n in free and o <= _START_TOL]
     spec = [(band, share, near) for cls, band, share, near in cfg.reach if cls == tpl.name]
     band, share, near = spec[0] if spec else (*_SIDE_REACH, 0.0)
