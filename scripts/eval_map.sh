@@ -234,11 +234,18 @@
 #   f3496602  seed 96602, 60 frames
 #   f3496603  seed 96603, 60 frames, one moving object
 # SET=fresh35: three more, fixed at the end of the thirty-fifth session, after fresh34's
-# run and before any of these was generated, to be run once on a later session's final
-# code (blocks map-f3596NNN); develop nothing on them:
+# run and before any of these was generated, run once at the start of the thirty-sixth
+# session on the thirty-fifth's final code 0332bb0 (blocks map-f3596NNN; development data
+# since):
 #   f3596701  seed 96701, 60 frames, one moving object
 #   f3596702  seed 96702, 60 frames
 #   f3596703  seed 96703, 60 frames, one moving object
+# SET=fresh36: three more, fixed in the thirty-sixth session, after fresh35's run and
+# before any of these was generated, to be run once on a later session's final code
+# (blocks map-f3696NNN); develop nothing on them:
+#   f3696801  seed 96801, 60 frames, one moving object
+#   f3696802  seed 96802, 60 frames
+#   f3696803  seed 96803, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -318,10 +325,12 @@ elif [ "$SET" = fresh34 ]; then
   RUNS=$'f3496601 96601 60 1\nf3496602 96602 60 0\nf3496603 96603 60 1'
 elif [ "$SET" = fresh35 ]; then
   RUNS=$'f3596701 96701 60 1\nf3596702 96702 60 0\nf3596703 96703 60 1'
+elif [ "$SET" = fresh36 ]; then
+  RUNS=$'f3696801 96801 60 1\nf3696802 96802 60 0\nf3696803 96803 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34 or fresh35, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35 or fresh36, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
