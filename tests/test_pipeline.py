@@ -132,3 +132,31 @@ def test_run_every_kth_frame_processes_those_only(run, tmp_path, capsys):
                  "--every", "0", "--quiet"]) == 2
     assert "--every must be 1 or more, got 0" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_final_masks_are_the_cut_with_the_detectors_pixels_restored_inside_the_model(run):
+    """The restore only adds the detector's own pixels to the cut's mask, and only where
+    a model was fitted; without it the final masks are the cut's."""
+    from dataclasses import replace
+
+    from orbitsight.detect.oracle import DEGRADED
+    from orbitsight.io.recording import Recording
+    from orbitsight.pipeline import PipelineConfig, process_frame
+
+    rec_dir, _ = run
+    rec = Recording(rec_dir)
+    det = OracleDetector(rec_dir, DEGRADED)
+    res = process_frame(rec, 0, det, replace(PipelineConfig(), map=None))
+    dets = det(0)
+    fitted = {o.detection for o in res.objects}
+    assert fitted and len(res.masks) == len(res.cut_masks) == len(dets)
+    added = 0
+    for i, (d, cut, final) in enumerate(zip(dets, res.cut_masks, res.masks, strict=True)):
+        assert np.all(final[cut]) and np.all(cut[final & ~d.mask])
+        if i not in fitted:
+            assert np.array_equal(final, cut)
+        added += int((final & ~cut).sum())
+    assert added > 0  # the degraded masks' cut drops some of the object's pixels
+    off = process_frame(rec, 0, det, replace(PipelineConfig(), map=None, restore=None))
+    for cut, final, cut_off in zip(res.cut_masks, off.masks, off.cut_masks, strict=True):
+        assert np.array_equal(final, cut_off) and np.array_equal(cut_off, cut)

@@ -137,41 +137,45 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
     return "\n".join(parts)
 
 
-def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float]:
-    """(n, mean IoU of the detector's masks, mean IoU after min-cut) against the truth;
+def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float, float]:
+    """(n, mean IoU of the detector's masks, after the min-cut, after the restore inside
+    the fitted model) against the truth, the masks as `orbitsight run` makes them;
     ``cfg``: the MinCutConfig (None: the default)."""
     import numpy as np
 
     from orbitsight.detect.oracle import OracleDetector
     from orbitsight.io.recording import Recording
-    from orbitsight.refine import lift_keypoints, refine_mask
+    from orbitsight.pipeline import PipelineConfig, process_frame
     from orbitsight.refine.mincut import MinCutConfig
-    from orbitsight.stereo import depth_for_frame
 
     rec = Recording(recording)
     truth, degraded = OracleDetector(recording), OracleDetector(recording, oracle_cfg)
-    before, after = [], []
+    pipe = PipelineConfig(mincut=cfg or MinCutConfig(), map=None)
+
+    def iou(a, b):
+        return (a & b).sum() / max((a | b).sum(), 1)
+
+    rows = []
     for f in rec.frames:
-        depth = depth_for_frame(rec, f)
         gt = {d.extra["gt_instance_id"]: d.mask for d in truth(f)}
-        for det in degraded(f):
-            lifted = lift_keypoints(det, depth, K=rec.rig.K_left, dist=rec.rig.dist_left)
-            ref = refine_mask(det, depth, lifted, cfg or MinCutConfig(), image=rec.left(f))
+        dets = degraded(f)
+        res = process_frame(rec, f, lambda _frame, _image, dets=dets: dets, pipe)
+        for det, cut, final in zip(dets, res.cut_masks, res.masks, strict=True):
             g = gt[det.extra["gt_instance_id"]]
-            final = ref.mask if ref.mask.any() else det.mask
-            before.append((det.mask & g).sum() / max((det.mask | g).sum(), 1))
-            after.append((final & g).sum() / max((final | g).sum(), 1))
-    return len(before), float(np.mean(before)), float(np.mean(after))
+            rows.append((iou(det.mask, g), iou(cut, g), iou(final, g)))
+    before, after_cut, after = np.mean(rows, axis=0) if rows else (np.nan,) * 3
+    return len(rows), float(before), float(after_cut), float(after)
 
 
 def bench_mincut(frames: int = 20) -> str:
-    """Mask IoU before and after the min-cut, clean and degraded oracle masks, stereo
-    and sensor depth, on a recording never used in development (seed 90021)."""
+    """Mask IoU before and after the min-cut and after the restore inside the fitted
+    model, clean and degraded oracle masks, stereo and sensor depth, on a recording
+    never used in development (seed 90021)."""
     from orbitsight.detect.oracle import DEGRADED, OracleConfig
     from orbitsight.synth.generate import GenerateOptions, generate_recording
 
-    lines = ["| depth | masks | n | IoU before | IoU after | change | target |",
-             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    lines = ["| depth | masks | n | IoU before | after min-cut | after restore | change | target |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-"))
     try:
         for label, depth in (("stereo", False), ("sensor", True)):
@@ -179,9 +183,9 @@ def bench_mincut(frames: int = 20) -> str:
                 frames=min(frames, 4), seed=90021, depth=depth, progress=False))
             for name, cfg, target in (("clean", OracleConfig(), ">= -0.01"),
                                       ("degraded", DEGRADED, ">= +0.05")):
-                n, b, a = mincut_iou(rec, cfg)
-                lines.append(f"| {label} | {name} | {n} | {b:.3f} | {a:.3f} | {a - b:+.3f} | "
-                             f"{target} |")
+                n, b, c, a = mincut_iou(rec, cfg)
+                lines.append(f"| {label} | {name} | {n} | {b:.3f} | {c:.3f} | {a:.3f} | "
+                             f"{a - b:+.3f} | {target} |")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return "\n".join(lines)

@@ -24,6 +24,7 @@ from orbitsight.io.recording import Recording, atomic_dir, frame_name
 from orbitsight.io.results import ResultsWriter, detection_result, object_record
 from orbitsight.map.builder import MapBuilder, MapConfig
 from orbitsight.refine import LiftConfig, MinCutConfig, lift_keypoints, refine_mask
+from orbitsight.refine.silhouette import RestoreConfig, restore_in_model
 from orbitsight.stereo import StereoConfig, depth_for_frame
 from orbitsight.structures import DepthFrame, Detection, ObjectEstimate
 
@@ -44,6 +45,9 @@ class PipelineConfig:
     """Stage 3: keypoints onto the depth map."""
     mincut: MinCutConfig = field(default_factory=MinCutConfig)
     """Stage 3: 3-D min-cut refinement of the masks."""
+    restore: RestoreConfig | None = field(default_factory=RestoreConfig)
+    """Stage 3, after the fit: the detector's pixels the cut dropped put back inside the
+    fitted model's silhouette (``refine.silhouette``); None to keep the cut's mask."""
     fit: FitConfig = field(default_factory=FitConfig)
     """Stage 4: pose and parameters of the replacing models."""
     map: MapConfig | None = field(default_factory=MapConfig)
@@ -77,6 +81,9 @@ class FrameResult:
     """(H, W) bool mask of every detection as the detector gave it (before the min-cut)."""
     classes: list[str] = field(default_factory=list)
     """Class of every detection, in detection order."""
+    cut_masks: list[np.ndarray] = field(default_factory=list)
+    """(H, W) bool mask of every detection after the min-cut, before the restore inside
+    the fitted model (the detector's where the cut kept nothing or did not run)."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -96,11 +103,11 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     timing["network"] = (t2 - t1) * 1e3
     T_world_cam = rec.T_world_cam(frame)
     fit_cfg = cfg.fit.for_depth(depth.source)
-    results, objects, skipped, points, per_det, masks = [], [], [], {}, [], []
+    results, objects, skipped, points, per_det, masks, cut_masks = [], [], [], {}, [], [], []
     for i, det in enumerate(dets):
         ta = t_start = time.perf_counter()
         t_refined = t_start
-        final_mask = det.mask
+        final_mask = cut_mask = det.mask
         outcome: ObjectEstimate | Skip
         if not det.mask.any():
             outcome = Skip("empty mask", i)
@@ -111,6 +118,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             refined = refine_mask(det, depth, lifted, cfg.mincut, image=left)
             if refined.mask.any():
                 final_mask = refined.mask
+            cut_mask = final_mask
             t_refined = time.perf_counter()
             timing["refine"] += (t_refined - ta) * 1e3
             ta = t_refined
@@ -121,6 +129,14 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
             outcome = fit_object(det, lifted, refined, T_world_cam, fit_cfg, index=i,
                                  support=support, open_share=open_share, depth=depth,
                                  K=rec.rig.K_left, dist=rec.rig.dist_left, image=left)
+            if cfg.restore is not None and not isinstance(outcome, Skip) and refined.mask.any():
+                tb = time.perf_counter()
+                final_mask = restore_in_model(det.mask, refined.mask, outcome, depth,
+                                              rec.rig.K_left, rec.rig.dist_left, cfg.restore)
+                t_restore = time.perf_counter() - tb
+                timing["refine"] += t_restore * 1e3
+                ta += t_restore  # the restore is stage 3's time, not the fit's
+                t_refined += t_restore
             if len(refined.points_cam):
                 step = max(1, len(refined.points_cam) // POINTS_KEPT)
                 points[i] = refined.points_cam[::step].astype(np.float32)
@@ -130,13 +146,15 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
                         "fit": round((t_end - t_refined) * 1e3, 2)})
         results.append(detection_result(det, frame, final_mask))
         masks.append(np.asarray(final_mask, bool))
+        cut_masks.append(np.asarray(cut_mask, bool))
         if isinstance(outcome, Skip):
             skipped.append({"detection": i, "reason": outcome.reason})
         else:
             objects.append(outcome)
     return FrameResult(frame, results, objects, skipped, timing, points, per_det, depth, masks,
                        [float(d.score) for d in dets],
-                       [np.asarray(d.mask, bool) for d in dets], [d.class_name for d in dets])
+                       [np.asarray(d.mask, bool) for d in dets], [d.class_name for d in dets],
+                       cut_masks)
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,

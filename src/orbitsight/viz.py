@@ -89,6 +89,7 @@ def draw_estimates(image: np.ndarray, objects: list[dict], K: np.ndarray,
     """
     from orbitsight.camera import project, transform_points
     from orbitsight.catalog import get_template
+    from orbitsight.refine.silhouette import model_silhouette
 
     out = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
     h, w = out.shape[:2]
@@ -96,15 +97,11 @@ def draw_estimates(image: np.ndarray, objects: list[dict], K: np.ndarray,
         tpl = get_template(obj["class"])
         model = tpl.instantiate(obj["params"], lod=lod)
         T = np.asarray(obj["T_cam_obj"], dtype=np.float64)
-        mesh = model.mesh()
-        v_cam = transform_points(T, np.asarray(mesh.vertices))
-        if np.any(v_cam[:, 2] <= 0.05):
+        sil = model_silhouette(model, T, K, dist, (h, w))
+        if sil is None:
             continue  # behind or at the camera: no meaningful outline
-        uv = project(K, dist, v_cam)
-        sil = np.zeros((h, w), np.uint8)
-        tris = np.round(uv[np.asarray(mesh.faces)] * 4).astype(np.int32)  # 2 bits sub-pixel
-        cv2.fillPoly(sil, list(tris), 1, lineType=cv2.LINE_8, shift=2)
-        contours, _ = cv2.findContours(sil, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        contours, _ = cv2.findContours(sil.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
         colour = CLASS_COLOURS.get(tpl.category_id, (255, 255, 255))
         cv2.drawContours(out, contours, -1, colour, 2, cv2.LINE_AA)
         kp = project(K, dist, transform_points(T, model.keypoints))
