@@ -35,7 +35,7 @@ from orbitsight.detect.oracle import DEGRADED, OracleDetector
 from orbitsight.eval.shape import model_surface, sample_surface
 from orbitsight.io.recording import Recording
 from orbitsight.map.builder import MapBuilder
-from orbitsight.pipeline import PipelineConfig, process_frame
+from orbitsight.pipeline import PipelineConfig, process_frame, update_map
 
 
 def _share_within(tree: cKDTree | None, points: np.ndarray, within_m: float) -> float:
@@ -82,8 +82,7 @@ def main() -> None:
             drops.clear()
             res = process_frame(rec, f, detector, cfg)
             T = rec.T_world_cam(f)
-            builder.update(f, T, res.depth, res.masks, res.scores, res.objects,
-                           res.detector_masks, res.classes)
+            update_map(builder, rec, res)
             if not drops:
                 continue
             gt = json.loads((rec.root / "gt" / "frames" / f"{f:06d}.json").read_text())

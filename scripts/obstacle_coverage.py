@@ -35,7 +35,7 @@ from orbitsight.detect.oracle import DEGRADED, OracleDetector
 from orbitsight.eval.shape import sample_surface
 from orbitsight.io.recording import Recording
 from orbitsight.map.builder import MapBuilder
-from orbitsight.pipeline import PipelineConfig, process_frame
+from orbitsight.pipeline import PipelineConfig, process_frame, update_map
 
 
 def _coverage(surface: np.ndarray, points: list[np.ndarray], within_m: float) -> float:
@@ -70,8 +70,7 @@ def main() -> None:
     for f in frames:
         res = process_frame(rec, f, detector, cfg)
         T = rec.T_world_cam(f)
-        builder.update(f, T, res.depth, res.masks, res.scores, res.objects, res.detector_masks,
-                       res.classes)
+        update_map(builder, rec, res)
         # the depth the residual layer is taken from (with stereo, the obstacle layer)
         layer = res.depth
         if cfg.map.obstacles.loose_depth and res.depth.loose is not None:

@@ -160,3 +160,26 @@ def test_final_masks_are_the_cut_with_the_detectors_pixels_restored_inside_the_m
     off = process_frame(rec, 0, det, replace(PipelineConfig(), map=None, restore=None))
     for cut, final, cut_off in zip(res.cut_masks, off.masks, off.cut_masks, strict=True):
         assert np.array_equal(final, cut_off) and np.array_equal(cut_off, cut)
+
+
+def test_the_map_takes_the_cuts_masks_not_the_restored_ones(run):
+    from dataclasses import replace
+
+    from orbitsight.detect.oracle import DEGRADED
+    from orbitsight.io.recording import Recording
+    from orbitsight.pipeline import PipelineConfig, process_frame, update_map
+
+    rec_dir, _ = run
+    rec = Recording(rec_dir)
+    res = process_frame(rec, 0, OracleDetector(rec_dir, DEGRADED),
+                        replace(PipelineConfig(), map=None))
+    assert any((m != c).any() for m, c in zip(res.masks, res.cut_masks, strict=True))
+
+    class Builder:
+        def update(self, frame, T_world_cam, depth, target_masks, *rest):
+            self.got = (frame, target_masks)
+            return {}
+
+    b = Builder()
+    update_map(b, rec, res)
+    assert b.got[0] == 0 and b.got[1] is res.cut_masks

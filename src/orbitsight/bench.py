@@ -237,7 +237,7 @@ def bench_map(frames: int = 20) -> str:
     from orbitsight.detect.oracle import DEGRADED, OracleDetector
     from orbitsight.io.recording import Recording
     from orbitsight.map import MapBuilder
-    from orbitsight.pipeline import process_frame
+    from orbitsight.pipeline import process_frame, update_map
     from orbitsight.synth.generate import GenerateOptions, generate_recording
 
     n = min(frames, 12)
@@ -250,8 +250,7 @@ def bench_map(frames: int = 20) -> str:
         rows = []
         for f in rec.frames:
             res = process_frame(rec, f, det)
-            t = builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
-                               res.objects, res.detector_masks, res.classes)
+            t = update_map(builder, rec, res)
             rows.append((t["fusion"], t["obstacles"], t["voxel"], len(res.objects),
                          len(builder.last.obstacles)))
     finally:

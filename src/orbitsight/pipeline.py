@@ -157,6 +157,18 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
                        cut_masks)
 
 
+def update_map(builder: MapBuilder, rec: Recording, res: FrameResult) -> dict[str, float]:
+    """Add one processed frame to the map; its cost in ms (``MapBuilder.update``).
+
+    The map takes the cut's masks, not the final ones: the pixels restored inside a
+    fitted model have no depth or lie within ``RestoreConfig.near_m`` of its surface,
+    which the residual layer explains by the model already, and fed the final masks
+    (dilated for stereo's mixed pixels) it lost an obstacle beside a target and found
+    two phantoms more over 70 runs (docs/map.md, *Obstacles*)."""
+    return builder.update(res.frame, rec.T_world_cam(res.frame), res.depth, res.cut_masks,
+                          res.scores, res.objects, res.detector_masks, res.classes)
+
+
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,
                   cfg: PipelineConfig = PipelineConfig(), frames: list[int] | None = None,
                   progress: bool = True, lod: int = 2) -> Path:
@@ -196,8 +208,7 @@ def _run(rec: Recording, out: Path, detector: Detector, cfg: PipelineConfig,
             res = process_frame(rec, f, detector, cfg)
             if builder is not None:
                 t0 = time.perf_counter()
-                builder.update(f, rec.T_world_cam(f), res.depth, res.masks, res.scores,
-                               res.objects, res.detector_masks, res.classes)
+                update_map(builder, rec, res)
                 res.timing_ms["map"] = (time.perf_counter() - t0) * 1e3
             writer.add_frame(f, rec.time(f), res.detections,
                              [object_record(o) for o in res.objects], res.skipped,
