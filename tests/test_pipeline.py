@@ -135,8 +135,9 @@ def test_run_every_kth_frame_processes_those_only(run, tmp_path, capsys):
 
 
 def test_final_masks_are_the_cut_with_the_detectors_pixels_restored_inside_the_model(run):
-    """The restore only adds the detector's own pixels to the cut's mask, and only where
-    a model was fitted; without it the final masks are the cut's."""
+    """The restore only adds the detector's own pixels to the cut's mask and trims only
+    what the cut grew beyond that mask, and only where a model was fitted; without it
+    the final masks are the cut's."""
     from dataclasses import replace
 
     from orbitsight.detect.oracle import DEGRADED
@@ -152,7 +153,9 @@ def test_final_masks_are_the_cut_with_the_detectors_pixels_restored_inside_the_m
     assert fitted and len(res.masks) == len(res.cut_masks) == len(dets)
     added = 0
     for i, (d, cut, final) in enumerate(zip(dets, res.cut_masks, res.masks, strict=True)):
-        assert np.all(final[cut]) and np.all(cut[final & ~d.mask])
+        # the cut's pixels inside the detector's mask stay, and nothing is added
+        # outside it: what the cut grew beyond it may be trimmed
+        assert np.all(final[cut & d.mask]) and np.all(cut[final & ~d.mask])
         if i not in fitted:
             assert np.array_equal(final, cut)
         added += int((final & ~cut).sum())

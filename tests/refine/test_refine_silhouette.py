@@ -104,3 +104,18 @@ def test_masks_and_depth_of_other_sizes_are_refused():
     with pytest.raises(ValueError, match=r"refined mask \(10, 10\)"):
         restore_in_model(true, np.zeros((10, 10), bool), _estimate("oru_box", params, T),
                          depth, S.RIG.K_left, S.RIG.dist_left)
+
+
+def test_what_the_cut_added_outside_the_detectors_mask_stays_only_inside_the_model():
+    fr, params, T = S.scene("oru_box", 0)
+    true = fr.instances_left == 1
+    depth = S.depth_frame(fr.depth_left)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    eroded = cv2.erode(true.astype(np.uint8), k).astype(bool)   # the detector's mask
+    grown = cv2.dilate(true.astype(np.uint8), k).astype(bool)   # the cut, grown past it
+    est = _estimate("oru_box", params, T)
+    out = restore_in_model(eroded, grown, est, depth, S.RIG.K_left, S.RIG.dist_left)
+    assert S.iou(out, true) > 0.99 > S.iou(grown, true) + 0.05  # the rim kept, the rest not
+    kept = restore_in_model(eroded, grown, est, depth, S.RIG.K_left, S.RIG.dist_left,
+                            RestoreConfig(trim=False))
+    assert np.array_equal(kept, grown)

@@ -7,8 +7,10 @@ stands on.  Once stage 4 has placed the replacing model, its silhouette tells th
 apart from a mask's spill by position: a detector pixel the cut dropped is put back
 when it lies inside the silhouette and has no depth or a depth within ``near_m`` of
 the model's surface.  A spill onto a surface behind, or onto an occluder in front,
-has depth away from the surface and stays cut (docs/fitting.md section 2, *The mask
-restored inside the fitted model*).
+has depth away from the surface and stays cut.  And what the cut added beyond the
+detector's mask (it grows by 3-D connectivity, onto a surface at the object's depth as
+readily as onto an eroded mask's lost rim) is kept only where the model covers it
+(docs/fitting.md section 2, *The mask restored inside the fitted model*).
 
 Every catalog primitive is convex, and so is its perspective image, so a model's
 silhouette is the union of its parts' images, each the convex hull of a few projected
@@ -42,6 +44,9 @@ class RestoreConfig:
     min_depth_m: float = 0.05
     """No silhouette (nothing restored) when a vertex of the model is nearer the camera
     than this: its image is then unbounded."""
+    trim: bool = True
+    """Also drop what the cut added outside the detector's mask where the model does
+    not cover it (the cut grown onto a surface at the object's depth)."""
 
 
 _CIRCLE = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
@@ -125,8 +130,10 @@ def restore_in_model(detector_mask: np.ndarray, refined_mask: np.ndarray,
                      dist: np.ndarray, cfg: RestoreConfig = RestoreConfig()) -> np.ndarray:
     """(H, W) bool: ``refined_mask`` plus the pixels of ``detector_mask`` inside the
     silhouette of ``estimate``'s model that have no depth in ``depth`` or a depth
-    within ``cfg.near_m`` of its surface.  ``refined_mask`` itself when the model has
-    no silhouette (a vertex at or behind the camera)."""
+    within ``cfg.near_m`` of its surface, less (``cfg.trim``) the pixels of
+    ``refined_mask`` outside both ``detector_mask`` and the silhouette.
+    ``refined_mask`` itself when the model has no silhouette (a vertex at or behind
+    the camera)."""
     refined_mask = np.asarray(refined_mask, bool)
     shapes = {np.shape(detector_mask), refined_mask.shape, depth.depth.shape}
     if len(shapes) > 1:
@@ -139,9 +146,11 @@ def restore_in_model(detector_mask: np.ndarray, refined_mask: np.ndarray,
                            cfg.min_depth_m)
     if sil is None:
         return refined_mask
-    cand = np.asarray(detector_mask, bool) & sil & ~refined_mask
+    detector_mask = np.asarray(detector_mask, bool)
+    out = refined_mask & (detector_mask | sil) if cfg.trim else refined_mask.copy()
+    cand = detector_mask & sil & ~refined_mask
     if not cand.any():
-        return refined_mask
+        return out if out.any() else refined_mask
     pts_cam = depth.points_cam[cand].astype(np.float64)
     has = np.isfinite(pts_cam).all(axis=1)
     keep = ~has
@@ -150,7 +159,6 @@ def restore_in_model(detector_mask: np.ndarray, refined_mask: np.ndarray,
         x = np.array([estimate.params[n] for n in tpl.param_names], dtype=np.float64)
         sdf = parametric_sdf(estimate.class_name, cfg.lod).sdf(x, pts_obj)
         keep[has] = np.abs(sdf) < cfg.near_m
-    out = refined_mask.copy()
     ys, xs = np.nonzero(cand)
     out[ys[keep], xs[keep]] = True
-    return out
+    return out if out.any() else refined_mask
