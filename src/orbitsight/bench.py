@@ -169,8 +169,9 @@ def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float
 
 def bench_mincut(frames: int = 20) -> str:
     """Mask IoU before and after the min-cut and after the restore inside the fitted
-    model, clean and degraded oracle masks, stereo and sensor depth, on a recording
-    never used in development (seed 90021)."""
+    model, clean and degraded oracle masks, stereo and sensor depth, on seed 90021
+    (held out until the restore was built on it; docs/fitting.md section 2 has it on
+    unseen seeds)."""
     from orbitsight.detect.oracle import DEGRADED, OracleConfig
     from orbitsight.synth.generate import GenerateOptions, generate_recording
 

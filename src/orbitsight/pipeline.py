@@ -47,7 +47,8 @@ class PipelineConfig:
     """Stage 3: 3-D min-cut refinement of the masks."""
     restore: RestoreConfig | None = field(default_factory=RestoreConfig)
     """Stage 3, after the fit: the detector's pixels the cut dropped put back inside the
-    fitted model's silhouette (``refine.silhouette``); None to keep the cut's mask."""
+    fitted model's silhouette, and what it grew beyond the detector's mask kept only
+    inside it (``refine.silhouette``); None to keep the cut's mask."""
     fit: FitConfig = field(default_factory=FitConfig)
     """Stage 4: pose and parameters of the replacing models."""
     map: MapConfig | None = field(default_factory=MapConfig)
