@@ -485,3 +485,31 @@ def test_an_obstacle_far_from_the_line_of_a_rail_the_fit_skipped_is_not_its_frin
     depth, idx = _frame(rail)
     short = (idx == 1) & (1.2 * x <= -0.1)
     assert _run(depth, [short], [1.0], classes=["handrail"]).obstacles == []
+
+
+
+def test_the_far_side_of_a_round_target_cut_off_is_its_own():
+    # a tank-sized ball (R 0.28 m) 1.4 m away, seen with no model; the min-cut kept its
+    # front cap only, and the detector's mask covers the whole ball.  The dropped rim
+    # recedes up to 0.28 m behind the front, past the cap's depths plus own_behind_m:
+    # for a round class it is the target's own up to the cap's half-width, for another
+    # class its far part is not (on this small image the 4-px target band then hides
+    # it anyway, so the rule is checked where it acts)
+    from orbitsight.map.obstacles import _own_cut_part
+
+    c, r = np.array([0.0, 0.0, 1.4]), 0.28
+    depth, idx = _frame(S.sphere_hits(R, c, r))
+    ball = idx == 1
+    z, valid = depth.depth, np.isfinite(depth.depth)
+    cap = ball & (z < c[2] - r + 0.06)
+    rim = ball & ~cap
+    far = rim & (z > np.quantile(z[cap], 0.95) + CFG.own_behind_m)
+    assert far.sum() > 0.2 * rim.sum()
+    cfg = replace(CFG, own_near_px=0)
+    plain = _own_cut_part(ball, cap, z, valid, cfg)
+    round_ = _own_cut_part(ball, cap, z, valid, cfg, depth.points_cam)
+    assert not (plain & far).any() and (plain & rim).sum() == (rim & ~far).sum()
+    assert (round_ & rim).sum() > 0.95 * rim.sum()
+    off = _own_cut_part(ball, cap, z, valid, replace(cfg, own_behind_extent_max_m=0.0),
+                        depth.points_cam)
+    assert np.array_equal(off, plain)

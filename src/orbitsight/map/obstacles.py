@@ -162,6 +162,17 @@ class ObstacleConfig:
     loose mask covered it, had been swallowed: 89 -> 63 % of its surface covered)."""
     own_behind_m: float = 0.05
     """See ``own_cut_parts``."""
+    own_behind_extent_max_m: float = 0.3
+    """... or, for a detection of an ``own_round_classes`` class, as far behind as the
+    refined mask's half-width across the line of sight where that is larger, up to this
+    (0: off): a round target's surface recedes from its front by up to its radius, so
+    the far side of a large tank that the cut dropped lies beyond the front's depths
+    plus ``own_behind_m`` (f3696802d: a tank of R 0.24 m seen with no keypoint, its
+    dropped rim 17 cm behind, became a map obstacle).  0.3 m is the catalog's largest
+    tank radius."""
+    own_round_classes: tuple[str, ...] = ("fuel_tank",)
+    """See ``own_behind_extent_max_m``: the classes whose body is round (a plate or a
+    bar is not, and a spill behind it stays a spill)."""
     own_near_px: int = 12
     """A cut part beyond the whole refined mask's depths is still the target's own when
     it lies within ``own_behind_m`` of 95 % of the depths of the refined mask within
@@ -382,15 +393,28 @@ def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
     return (ref.mask | mask) & ~blocked if ref.mask.any() else mask
 
 
-def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig) -> np.ndarray:
+def _half_width(points_cam: np.ndarray) -> float:
+    """Half-width (m) of (N, 3) camera-frame points across the line of sight: along
+    their narrower lateral axis, sqrt(3) standard deviations (a uniform spread)."""
+    xy = points_cam[:, :2] - points_cam[:, :2].mean(axis=0)
+    return float(np.sqrt(3.0 * max(np.linalg.eigvalsh(xy.T @ xy / len(xy))[0], 0.0)))
+
+
+def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig,
+                  points_cam: np.ndarray | None = None) -> np.ndarray:
     """The pixels with depth of ``detector_mask`` that the min-cut's ``mask`` left out
     and that do not lie behind the refined target (``ObstacleConfig.own_cut_parts``):
-    behind the whole mask's depths, and behind those of the mask next to them."""
+    behind the whole mask's depths, and behind those of the mask next to them;
+    ``points_cam``: the (H, W, 3) organised cloud, for ``own_behind_extent_max_m``."""
     cut = detector_mask & ~mask & valid
     on = mask & valid
     if not cut.any() or not on.any():
         return np.zeros_like(cut)
-    far = float(np.quantile(z[on], 0.95)) + cfg.own_behind_m
+    behind = cfg.own_behind_m
+    if points_cam is not None and cfg.own_behind_extent_max_m > 0 and on.sum() >= 3:
+        pts = points_cam[on][::4].astype(np.float64)
+        behind = max(behind, min(_half_width(pts), cfg.own_behind_extent_max_m))
+    far = float(np.quantile(z[on], 0.95)) + behind
     own = cut & (z <= far)
     beyond = cut & ~own
     if not beyond.any() or cfg.own_near_px <= 0:
@@ -407,7 +431,7 @@ def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig) -> np.ndar
         part = comp[win] == k
         near = _dilate(part, r) & on[win]
         if near.any():
-            local = float(np.quantile(z[win][near], 0.95)) + cfg.own_behind_m
+            local = float(np.quantile(z[win][near], 0.95)) + behind
             own[win] |= part & (z[win] <= local)
     return own
 
@@ -454,9 +478,12 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
     grid = np.zeros((h, w), bool)
     grid[::cfg.stride_px, ::cfg.stride_px] = True
     if detector_masks is not None and cfg.own_cut_parts:
-        target_masks = [m | _own_cut_part(dm, m, z, valid, cfg) if s >= cfg.low_score else m
-                        for m, dm, s in zip(target_masks, detector_masks, target_scores,
-                                            strict=True)]
+        round_ = [c in cfg.own_round_classes for c in (classes or [None] * len(target_masks))]
+        target_masks = [m | _own_cut_part(dm, m, z, valid, cfg,
+                                          depth.points_cam if r else None)
+                        if s >= cfg.low_score else m
+                        for m, dm, s, r in zip(target_masks, detector_masks, target_scores,
+                                               round_, strict=True)]
     targets = np.zeros((h, w), bool)
     for m in target_masks:
         targets |= m
