@@ -35,6 +35,7 @@ from scipy.spatial import cKDTree
 from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
 from orbitsight.fit.plate import fit_plane
+from orbitsight.fit.pose import second_extent
 from orbitsight.map.background import Background, Plane, find_planes, plane_band
 from orbitsight.map.types import MapObject
 from orbitsight.refine import MinCutConfig, refine_mask
@@ -393,13 +394,6 @@ def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
     return (ref.mask | mask) & ~blocked if ref.mask.any() else mask
 
 
-def _half_width(points_cam: np.ndarray) -> float:
-    """Half-width (m) of (N, 3) camera-frame points across the line of sight: along
-    their narrower lateral axis, sqrt(3) standard deviations (a uniform spread)."""
-    xy = points_cam[:, :2] - points_cam[:, :2].mean(axis=0)
-    return float(np.sqrt(3.0 * max(np.linalg.eigvalsh(xy.T @ xy / len(xy))[0], 0.0)))
-
-
 def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig,
                   points_cam: np.ndarray | None = None) -> np.ndarray:
     """The pixels with depth of ``detector_mask`` that the min-cut's ``mask`` left out
@@ -412,8 +406,11 @@ def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig,
         return np.zeros_like(cut)
     behind = cfg.own_behind_m
     if points_cam is not None and cfg.own_behind_extent_max_m > 0 and on.sum() >= 3:
-        pts = points_cam[on][::4].astype(np.float64)
-        behind = max(behind, min(_half_width(pts), cfg.own_behind_extent_max_m))
+        # half-width across the line of sight: sqrt(3) standard deviations (a uniform
+        # spread) along the narrower lateral axis
+        xy = points_cam[on][::4, :2].astype(np.float64)
+        behind = max(behind, min(np.sqrt(3.0) * second_extent(xy),
+                                 cfg.own_behind_extent_max_m))
     far = float(np.quantile(z[on], 0.95)) + behind
     own = cut & (z <= far)
     beyond = cut & ~own

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from orbitsight.camera import project, transform_points
+from orbitsight.camera import invert_transform, project, transform_points
 from orbitsight.catalog import get_template
 from orbitsight.catalog.model import Model
 from orbitsight.fit.fastsdf import parametric_sdf
@@ -94,7 +94,7 @@ def model_silhouette(model: Model, T_cam_obj: np.ndarray, K: np.ndarray, dist: n
     """(H, W) bool pixels whose centre ``model`` covers at pose ``T_cam_obj`` (object to
     left camera) through the camera (K, dist); None when a part comes within
     ``min_depth_m`` of the camera plane or behind it."""
-    eye_obj = np.linalg.inv(T_cam_obj)[:3, 3]
+    eye_obj = invert_transform(T_cam_obj)[:3, 3]
     polys = []
     for part in model.parts:
         pts = outline_points(part.primitive, eye_obj)
@@ -155,7 +155,7 @@ def restore_in_model(detector_mask: np.ndarray, refined_mask: np.ndarray,
     has = np.isfinite(pts_cam).all(axis=1)
     keep = ~has
     if has.any():
-        pts_obj = transform_points(np.linalg.inv(estimate.T_cam_obj), pts_cam[has])
+        pts_obj = transform_points(invert_transform(estimate.T_cam_obj), pts_cam[has])
         x = np.array([estimate.params[n] for n in tpl.param_names], dtype=np.float64)
         sdf = parametric_sdf(estimate.class_name, cfg.lod).sdf(x, pts_obj)
         keep[has] = np.abs(sdf) < cfg.near_m
