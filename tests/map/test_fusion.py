@@ -360,3 +360,32 @@ def test_a_few_frames_that_saw_the_part_outweigh_many_guesses():
             assert o.params[name] == pytest.approx(true, abs=1e-6), (cls, measured)
         else:  # the mean of all frames, guesses included
             assert abs(o.params[name] - true) > 0.5 * abs(guess - true), (cls, measured)
+
+
+def test_a_bound_past_the_measured_spread_is_left_out_when_measurements_outnumber_bounds():
+    # f3496601's tank: C measured 0.355-0.439 in 9 frames (true 0.368) and bounded at
+    # 0.114, 0.349 and 0.592 in 3 with a dome out of view; the 0.9 quantile of the three
+    # (0.543) fused it 47 % long.  Where bounds outnumber measurements they stand.
+    T = S.pose([0.2, 0.4, 0.6], [0.1, 0.3, -0.2])
+    measured = [0.414, 0.413, 0.417, 0.439, 0.376, 0.400, 0.413, 0.355, 0.375]
+
+    def fused(values, bounds, cfg):
+        fusion = ObjectFusion(cfg)
+        for f, c in enumerate(values):
+            fusion.update(f, [S.estimate("fuel_tank", T, params={"R": 0.16, "C": c})])
+        for f, c in enumerate(bounds, start=len(values)):
+            e = S.estimate("fuel_tank", T, params={"R": 0.16, "C": c})
+            e.extra["open_sides"], e.extra["unmeasured"] = ("+z",), ("C",)
+            fusion.update(f, [e])
+        (o,) = fusion.objects()
+        return o.params["C"]
+
+    bounds = [0.114, 0.349, 0.592]
+    assert FusionConfig().bound_trim
+    c = fused(measured, bounds, FusionConfig())
+    assert min(measured) < c < max(measured)
+    assert fused(measured, bounds, FusionConfig(bound_trim=False)) == pytest.approx(
+        np.quantile(bounds, 0.9))
+    # as f1594601's rail: a few short measurements and more bounds, which stand
+    many = [0.54, 0.55, 0.56, 0.55, 0.54, 0.56, 0.55, 0.55, 0.54, 0.56]
+    assert fused(measured[:3], many, FusionConfig()) == pytest.approx(np.quantile(many, 0.9))

@@ -114,6 +114,15 @@ class FusionConfig:
     """A parameter that is a lower bound in some observations (a plate's side out of
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
     least this quantile of those bounds."""
+    bound_trim: bool = True
+    """When the observations that measured such a parameter are at least as many as
+    those that bound it (and two or more), a bound beyond the measured ones' spread
+    (their median + ``trim_mads`` scaled MADs, at least ``trim_floor_m``) is left out
+    before the quantile: a fit's overshoot, not a size seen.  f3496601's tank, C
+    measured 0.355-0.439 in 9 frames (true 0.368) and bounded at 0.114, 0.349 and 0.592
+    in 3 with a dome out of view, fused at 0.543 without it, 0.400 with it.  Where the
+    bounds outnumber the measurements they stand: f1594601's rail, A measured 0.598
+    (28 % short) in 6 frames and bounded near the truth in 47 (docs/map.md, *Fusion*)."""
     grow_only_sides: tuple[str, ...] = ("solar_panel",)
     """Classes whose observations seen in part are moved onto the fused parameters only
     where those are larger than the extent seen (``fit.sides.keep_seen_sides``'s
@@ -226,6 +235,14 @@ def robust_mean(values: np.ndarray, weights: np.ndarray, trim: float,
     mean = wi @ v[ok]
     std = np.sqrt(wi @ (v[ok] - mean) ** 2) if ok.sum() > 1 else np.full(v.shape[1], np.nan)
     return mean, std, ok
+
+
+def _upper_spread(values: np.ndarray, cfg: FusionConfig) -> float:
+    """The top of ``values``' spread: median + max(trim_mads * scaled MAD, trim_floor_m),
+    the edge ``robust_mean`` trims at."""
+    med = float(np.median(values))
+    mad = 1.4826 * float(np.median(np.abs(values - med)))
+    return med + max(cfg.trim_mads * mad, cfg.trim_floor_m)
 
 
 def mean_rotation(Rs: np.ndarray, weights: np.ndarray, symmetries, cfg: FusionConfig,
@@ -380,7 +397,8 @@ class Track:
         observations did not measure (``Observation.unmeasured``) from the others when
         there are ``cfg.min_measured`` of them (``cfg.part_min_measured`` for a part's),
         and, where some observations hold it as a lower bound
-        (``Observation.open_sides``), at least ``cfg.bound_quantile`` of those bounds."""
+        (``Observation.open_sides``), at least ``cfg.bound_quantile`` of those bounds
+        (of those within the measured ones' spread where ``cfg.bound_trim`` applies)."""
         pv = np.array([[o.params[n] for n in names] for o in self.observations])
         w = np.array([o.weight for o in self.observations])
         mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
@@ -395,8 +413,11 @@ class Track:
                               for o in self.observations])
             if not bound.any():
                 continue
+            bounds = pv[bound, j]
+            if cfg.bound_trim and 2 <= seen.sum() and bound.sum() <= seen.sum():
+                bounds = bounds[bounds <= _upper_spread(pv[seen, j], cfg)]
             # the object is at least as large as most of its bounds
-            least = float(np.quantile(pv[bound, j], cfg.bound_quantile))
+            least = float(np.quantile(bounds, cfg.bound_quantile)) if len(bounds) else -np.inf
             if seen.any():
                 m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
                 mean[j], std[j] = max(m[0], least), s[0]
