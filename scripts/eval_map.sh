@@ -247,11 +247,18 @@
 #   f3696802  seed 96802, 60 frames
 #   f3696803  seed 96803, 60 frames, one moving object
 # SET=fresh37: three more, fixed at the end of the thirty-sixth session, after fresh36's
-# run and before any of these was generated, to be run once on a later session's final
-# code (blocks map-f3796NNN); develop nothing on them:
+# run and before any of these was generated, run once at the start of the thirty-seventh
+# session on the thirty-sixth's final code 6c68c88 (blocks map-f3796NNN; development data
+# since):
 #   f3796901  seed 96901, 60 frames, one moving object
 #   f3796902  seed 96902, 60 frames
 #   f3796903  seed 96903, 60 frames, one moving object
+# SET=fresh38: three more, fixed in the thirty-seventh session, after fresh37's run and
+# before any of these was generated, to be run once on a later final code (blocks
+# map-f3897NNN); develop nothing on them:
+#   f3897001  seed 97001, 60 frames, one moving object
+#   f3897002  seed 97002, 60 frames
+#   f3897003  seed 97003, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -335,10 +342,12 @@ elif [ "$SET" = fresh36 ]; then
   RUNS=$'f3696801 96801 60 1\nf3696802 96802 60 0\nf3696803 96803 60 1'
 elif [ "$SET" = fresh37 ]; then
   RUNS=$'f3796901 96901 60 1\nf3796902 96902 60 0\nf3796903 96903 60 1'
+elif [ "$SET" = fresh38 ]; then
+  RUNS=$'f3897001 97001 60 1\nf3897002 97002 60 0\nf3897003 97003 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36 or fresh37, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37 or fresh38, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
