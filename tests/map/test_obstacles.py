@@ -513,3 +513,26 @@ def test_the_far_side_of_a_round_target_cut_off_is_its_own():
     off = _own_cut_part(ball, cap, z, valid, replace(cfg, own_behind_extent_max_m=0.0),
                         depth.points_cam)
     assert np.array_equal(off, plain)
+
+
+def test_an_occluder_crossing_a_target_keeps_the_band_around_the_targets_mask():
+    # f3796901d: a tool 0.7 m in front of a dish, 5-20 px wide in the image; the 4-px
+    # band grown around the dish's mask (for stereo's mixed pixels, which lie between a
+    # target and what is behind it) ate its edges on every side and a thin shaft whole
+    u, v = np.meshgrid(np.arange(S.W), np.arange(S.H))
+    patch = S.plane_hits(R, [0, 0, -1], [0, 0, 1.6])
+    patch[(u < 40) | (u > 120) | (v < 20) | (v > 100)] = np.inf
+    bar = S.plane_hits(R, [0, 0, -1], [0, 0, 0.8])
+    bar[(u < 77) | (u > 83) | (v < 30) | (v > 90)] = np.inf
+    depth, idx = _frame(patch, bar)
+    target, tool = idx == 1, idx == 2
+    band = cv2.dilate(target.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert tool.sum() == 7 * 61 and not (tool & ~band).any()  # all within the band
+    dish = S.estimate("antenna_dish", S.pose([0.0, 0.0, 1.7]))  # placed from the mask
+    (ob,) = _run(depth, masks=[target], scores=[1.0], estimates=[dish]).obstacles
+    # (the cluster's mask is grown from the layer's 2-px samples: 86 % of a 7-px bar)
+    assert (ob.mask & tool).sum() > 0.8 * tool.sum() and not (ob.mask & target).any()
+    assert _run(depth, masks=[target], scores=[1.0], estimates=[dish],
+                cfg=ObstacleConfig(ring_front_m=0.0)).obstacles == []
+    # a detection the fit skipped keeps its whole ring (its own surface has no model)
+    assert _run(depth, masks=[target], scores=[1.0]).obstacles == []

@@ -56,7 +56,18 @@ class ObstacleConfig:
     stride_px: int = 2
     """Pixel stride at which the residual layer is sampled."""
     target_dilate_px: int = 4
-    """Target masks are dilated by this much (stereo's mixed pixels at their edges)."""
+    """Target masks are dilated by this much (stereo's mixed pixels at their edges) ..."""
+    ring_front_m: float = 0.1
+    """... except where a pixel of that ring around a detection placed in this frame (and
+    not within the ring of one the fit skipped) lies this much nearer the camera than
+    every target pixel with depth within ``target_dilate_px`` of it (0: off).  A mixed
+    pixel lies between a target and what is behind it, never in front; what is in front
+    is an occluder, or the placed target's own part, which its model explains.  The ring
+    ate an occluder's edges along every side where it crossed a target in the image:
+    f3796901d's tool, 0.7 m in front of a dish, kept 69 % of its surface in the map and
+    lost its 5-pixel-wide shaft whole.  Around a skipped detection the ring stays whole:
+    freed there, f3696802d's never-placed tank gave a map obstacle on its far side again
+    (docs/map.md, *Obstacles*)."""
     model_margin_m: float = 0.03
     """Points within this distance of a known target model's surface are explained."""
     plane_distance_m: float = 0.015
@@ -394,6 +405,38 @@ def _extend(mask: np.ndarray, depth: DepthFrame, blocked: np.ndarray,
     return (ref.mask | mask) & ~blocked if ref.mask.any() else mask
 
 
+def _target_band(targets: np.ndarray, fitted: np.ndarray, z: np.ndarray, valid: np.ndarray,
+                 cfg: ObstacleConfig) -> np.ndarray:
+    """``targets`` grown by ``cfg.target_dilate_px``, less the ring pixels around the
+    masks of ``fitted`` targets (placed in this frame), away from the others, that lie
+    ``cfg.ring_front_m`` nearer than every target pixel with depth near them."""
+    grown = _dilate(targets, cfg.target_dilate_px)
+    r = cfg.target_dilate_px
+    if cfg.ring_front_m <= 0 or r <= 0 or not fitted.any():
+        return grown
+    ring = grown & ~targets & valid
+    skipped = targets & ~fitted
+    if skipped.any():
+        ring &= ~_dilate(skipped, r)
+    if not ring.any():
+        return grown
+    # the nearest target depth within r of each pixel: an erosion of the target depths
+    # (infinite off the targets) with the dilation's disc, on the ring's box grown by r
+    bx, by, bw, bh = cv2.boundingRect(ring.view(np.uint8))
+    h, w = z.shape
+    y0, y1, x0, x1 = max(0, by - r), min(h, by + bh + r), max(0, bx - r), min(w, bx + bw + r)
+    win = (slice(y0, y1), slice(x0, x1))
+    zw = z[win]
+    zt = np.where(targets[win] & valid[win], zw, np.inf).astype(np.float32)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    nearest = cv2.erode(zt, disc, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    with np.errstate(invalid="ignore"):
+        front = ring[win] & np.isfinite(nearest) & (zw < nearest - cfg.ring_front_m)
+    out = grown.copy()
+    out[win] &= ~front
+    return out
+
+
 def _own_cut_part(detector_mask, mask, z, valid, cfg: ObstacleConfig,
                   points_cam: np.ndarray | None = None) -> np.ndarray:
     """The pixels with depth of ``detector_mask`` that the min-cut's ``mask`` left out
@@ -481,10 +524,14 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                         if s >= cfg.low_score else m
                         for m, dm, s, r in zip(target_masks, detector_masks, target_scores,
                                                round_, strict=True)]
+    fitted_ids = {e.detection for e in estimates}
     targets = np.zeros((h, w), bool)
-    for m in target_masks:
+    fitted = np.zeros((h, w), bool)
+    for k, m in enumerate(target_masks):
         targets |= m
-    targets = _dilate(targets, cfg.target_dilate_px)
+        if k in fitted_ids:
+            fitted |= m
+    targets = _target_band(targets, fitted, z, valid, cfg)
     cand = valid & grid & ~targets
     vs, us = np.nonzero(cand)
     P_cam = depth.points_cam[vs, us].astype(np.float64)
