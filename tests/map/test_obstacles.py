@@ -534,5 +534,8 @@ def test_an_occluder_crossing_a_target_keeps_the_band_around_the_targets_mask():
     assert (ob.mask & tool).sum() > 0.8 * tool.sum() and not (ob.mask & target).any()
     assert _run(depth, masks=[target], scores=[1.0], estimates=[dish],
                 cfg=ObstacleConfig(ring_front_m=0.0)).obstacles == []
-    # a detection the fit skipped keeps its whole ring (its own surface has no model)
+    # a detection the fit skipped keeps its whole ring (its own surface has no model),
+    # and so does every target with stereo depth (whose errors lie in front too)
     assert _run(depth, masks=[target], scores=[1.0]).obstacles == []
+    assert _run(replace(depth, source="stereo"), masks=[target], scores=[1.0],
+                estimates=[dish]).obstacles == []

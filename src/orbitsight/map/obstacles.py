@@ -68,6 +68,12 @@ class ObstacleConfig:
     lost its 5-pixel-wide shaft whole.  Around a skipped detection the ring stays whole:
     freed there, f3696802d's never-placed tank gave a map obstacle on its far side again
     (docs/map.md, *Obstacles*)."""
+    ring_front_sources: tuple[str, ...] = ("sensor",)
+    """The depth sources (``DepthFrame.source``) for which ``ring_front_m`` applies.  With
+    stereo a pixel nearer than the target beside it is as often stereo's own error (hull
+    seen 3-4 cm in front of itself next to a target's edge): on 13 stereo map runs the
+    rule added 4 map obstacles on no true obstacle and found one obstacle more and one
+    fewer."""
     model_margin_m: float = 0.03
     """Points within this distance of a known target model's surface are explained."""
     plane_distance_m: float = 0.015
@@ -524,7 +530,8 @@ def residual_obstacles(depth: DepthFrame, target_masks: list[np.ndarray],
                         if s >= cfg.low_score else m
                         for m, dm, s, r in zip(target_masks, detector_masks, target_scores,
                                                round_, strict=True)]
-    fitted_ids = {e.detection for e in estimates}
+    fitted_ids = ({e.detection for e in estimates}
+                  if depth.source in cfg.ring_front_sources else set())
     targets = np.zeros((h, w), bool)
     fitted = np.zeros((h, w), bool)
     for k, m in enumerate(target_masks):
