@@ -226,9 +226,8 @@ def robust_mean(values: np.ndarray, weights: np.ndarray, trim: float,
     """
     v = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
     w = np.asarray(weights, dtype=np.float64)
-    med = np.median(v, axis=0)
-    mad = 1.4826 * np.median(np.abs(v - med), axis=0)
-    ok = np.all(np.abs(v - med) <= np.maximum(trim * mad, floor), axis=1)
+    med, radius = _trim_band(v, trim, floor)
+    ok = np.all(np.abs(v - med) <= radius, axis=1)
     if not ok.any():
         ok[:] = True
     wi = w[ok] / w[ok].sum()
@@ -237,12 +236,12 @@ def robust_mean(values: np.ndarray, weights: np.ndarray, trim: float,
     return mean, std, ok
 
 
-def _upper_spread(values: np.ndarray, cfg: FusionConfig) -> float:
-    """The top of ``values``' spread: median + max(trim_mads * scaled MAD, trim_floor_m),
-    the edge ``robust_mean`` trims at."""
-    med = float(np.median(values))
-    mad = 1.4826 * float(np.median(np.abs(values - med)))
-    return med + max(cfg.trim_mads * mad, cfg.trim_floor_m)
+def _trim_band(v: np.ndarray, trim: float, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per column of (N, D) ``v``: the median and the radius max(trim * 1.4826 * MAD,
+    floor) about it that ``robust_mean`` keeps."""
+    med = np.median(v, axis=0)
+    mad = 1.4826 * np.median(np.abs(v - med), axis=0)
+    return med, np.maximum(trim * mad, floor)
 
 
 def mean_rotation(Rs: np.ndarray, weights: np.ndarray, symmetries, cfg: FusionConfig,
@@ -415,7 +414,8 @@ class Track:
                 continue
             bounds = pv[bound, j]
             if cfg.bound_trim and 2 <= seen.sum() and bound.sum() <= seen.sum():
-                bounds = bounds[bounds <= _upper_spread(pv[seen, j], cfg)]
+                med, radius = _trim_band(pv[seen, j], cfg.trim_mads, cfg.trim_floor_m)
+                bounds = bounds[bounds <= med + radius]
             # the object is at least as large as most of its bounds
             least = float(np.quantile(bounds, cfg.bound_quantile)) if len(bounds) else -np.inf
             if seen.any():
