@@ -254,11 +254,18 @@
 #   f3796902  seed 96902, 60 frames
 #   f3796903  seed 96903, 60 frames, one moving object
 # SET=fresh38: three more, fixed in the thirty-seventh session, after fresh37's run and
-# before any of these was generated, to be run once on a later final code (blocks
-# map-f3897NNN); develop nothing on them:
+# before any of these was generated, run once at the start of the thirty-eighth session
+# on the thirty-seventh's final code b9139e1 (blocks map-f3897NNN; development data
+# since):
 #   f3897001  seed 97001, 60 frames, one moving object
 #   f3897002  seed 97002, 60 frames
 #   f3897003  seed 97003, 60 frames, one moving object
+# SET=fresh39: three more, fixed in the thirty-eighth session, after fresh38's run and
+# before any of these was generated, to be run once on a later final code (blocks
+# map-f3997NNN); develop nothing on them:
+#   f3997101  seed 97101, 60 frames, one moving object
+#   f3997102  seed 97102, 60 frames
+#   f3997103  seed 97103, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -344,10 +351,12 @@ elif [ "$SET" = fresh37 ]; then
   RUNS=$'f3796901 96901 60 1\nf3796902 96902 60 0\nf3796903 96903 60 1'
 elif [ "$SET" = fresh38 ]; then
   RUNS=$'f3897001 97001 60 1\nf3897002 97002 60 0\nf3897003 97003 60 1'
+elif [ "$SET" = fresh39 ]; then
+  RUNS=$'f3997101 97101 60 1\nf3997102 97102 60 0\nf3997103 97103 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37 or fresh38, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38 or fresh39, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
