@@ -29,11 +29,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from orbitsight.errors import OrbitsightError
 from orbitsight.io.recording import Recording
 from orbitsight.stereo import StereoConfig, compute_depth
-
-#: metres per unit of a generated recording's gt/depth images
-GT_DEPTH_SCALE = 1e-4
+from orbitsight.stereo.evaluate import GT_DEPTH_SCALE, _read_gt
 
 
 def _overrides(items: list[str]) -> dict:
@@ -50,16 +49,13 @@ def disparity_errors(root: Path, cfg: StereoConfig, step: int, inset: float) -> 
     """{class: signed disparity errors (px)} over every ``step``-th frame of ``root``."""
     rec = Recording(root)
     fb = rec.rig.K_left[0, 0] * rec.rig.baseline
-    scene = json.loads((root / "gt" / "scene.json").read_text())
+    scene = json.loads((root / "gt" / "scene.json").read_text())  # OSError: not generated
     classes = {t["id"]: t["class"] for t in scene["targets"]}
     errors = defaultdict(list)
     for f in rec.frames[::step]:
         z = compute_depth(rec.left(f), rec.right(f), rec.rig, cfg).depth
-        gt = cv2.imread(str(root / "gt" / "depth" / f"{f:06d}.png"), cv2.IMREAD_UNCHANGED)
-        inst = cv2.imread(str(root / "gt" / "instances" / f"{f:06d}.png"), cv2.IMREAD_UNCHANGED)
-        if gt is None or inst is None:
-            raise SystemExit(f"{root / 'gt'}: frame {f} has no depth or instance image")
-        z_gt = gt.astype(np.float32) * GT_DEPTH_SCALE
+        z_gt = _read_gt(root, "depth", f).astype(np.float32) * GT_DEPTH_SCALE
+        inst = _read_gt(root, "instances", f)
         for tid, cls in classes.items():
             mask = (inst == tid).astype(np.uint8)
             if not mask.any():
@@ -83,7 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     cfg = replace(StereoConfig(), **_overrides(a.set))
     pooled = defaultdict(list)
     for root in a.recordings:
-        for cls, e in disparity_errors(root, cfg, a.step, a.inset).items():
+        try:
+            errors = disparity_errors(root, cfg, a.step, a.inset)
+        except (OrbitsightError, OSError, ValueError) as e:
+            print(f"disparity_bias: {e}", file=sys.stderr)
+            return 1
+        for cls, e in errors.items():
             pooled[cls].append(e)
     label = ", ".join(a.set) or "default"
     print(f"stereo {label}; {len(a.recordings)} recordings, every {a.step}th frame, "
