@@ -19,7 +19,6 @@ little too far (handrails -0.14 px, 4-5 mm at 1.5 m), a bias that P1 sets
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import sys
 from collections import defaultdict
@@ -31,18 +30,9 @@ import numpy as np
 
 from orbitsight.errors import OrbitsightError
 from orbitsight.io.recording import Recording
+from orbitsight.overrides import dataclass_overrides
 from orbitsight.stereo import StereoConfig, compute_depth
 from orbitsight.stereo.evaluate import GT_DEPTH_SCALE, _read_gt
-
-
-def _overrides(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or key not in StereoConfig.__dataclass_fields__:
-            raise SystemExit(f"--set {item}: expected FIELD=VALUE with a StereoConfig field")
-        out[key] = ast.literal_eval(value)
-    return out
 
 
 def disparity_errors(root: Path, cfg: StereoConfig, step: int, inset: float) -> dict:
@@ -76,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="a StereoConfig override, e.g. p1_scale=4 (repeatable)")
     a = ap.parse_args(argv)
-    cfg = replace(StereoConfig(), **_overrides(a.set))
+    cfg = replace(StereoConfig(), **dataclass_overrides(StereoConfig, a.set))
     pooled = defaultdict(list)
     for root in a.recordings:
         try:

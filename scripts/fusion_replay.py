@@ -13,6 +13,16 @@ estimates every frame (``ObjectFusion.current``, which the obstacle layer uses) 
 the end (``objects``), so its scene is the same up to frames.jsonl's rounding; the runs
 ``--compare`` prints need a full rerun.  The thirtieth session screened its fusion gate
 this way: 5 of 110 runs changed.
+
+    python scripts/fusion_replay.py --score OUT/eval-map/*_out [--set range_power=1]
+
+With ``--score`` each replay (with ``--set`` overrides of ``FusionConfig``) is scored as
+``orbitsight eval`` scores a map: the run's scene.json with its map objects replaced by
+the replay's (its obstacles as the run wrote them) against the recording beside it
+(``NAME`` for ``NAME_out``, the layout ``scripts/eval_map.sh`` leaves), one row per run
+and the runs meeting the fusion gain, recording-wide and per map object, as
+``scripts/map_totals.py`` counts them.  The thirty-eighth session compared observation
+weights this way (docs/map.md, *Fusion*).
 """
 
 from __future__ import annotations
@@ -20,12 +30,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from orbitsight.io.results import read_frames_jsonl
+from orbitsight.map.evaluate import evaluate_map
+from orbitsight.map.export import object_dict
 from orbitsight.map.fusion import FusionConfig, ObjectFusion
+from orbitsight.overrides import dataclass_overrides
 from orbitsight.structures import ObjectEstimate
 
 
@@ -57,13 +72,80 @@ def replay(out: Path, cfg: FusionConfig | None = None) -> tuple[ObjectFusion, di
                     "objects": numbered(ends[(t, f)] for f, t in joined)}
 
 
+def score(out: Path, recording: Path, cfg: FusionConfig | None = None) -> dict:
+    """``evaluate_map`` of ``out``'s fusion replayed (``cfg``) against ``recording``: the
+    run's scene.json with the replay's map objects in place of its own."""
+    fusion, _ = replay(out, cfg)
+    scene = json.loads((out / "scene.json").read_text())
+    scene["objects"] = [object_dict(o, scene.get("lod", 2)) for o in fusion.objects()]
+    with tempfile.TemporaryDirectory(prefix="fusion-replay-") as tmp:
+        tmp = Path(tmp)
+        for name in ("frames.jsonl", "detections.json"):
+            (tmp / name).symlink_to((out / name).resolve())
+        (tmp / "scene.json").write_text(json.dumps(scene))
+        return evaluate_map(recording, tmp)
+
+
+def _reduction(single: float, fused: float) -> int | None:
+    """The reduction in whole percent as the map report prints it, None where it prints
+    none (``map.evaluate.format_map_report``)."""
+    if not (np.isfinite(single) and np.isfinite(fused) and single > 0):
+        return None
+    return int(f"{100 * (1 - fused / single):.0f}")
+
+
+def gains(r: dict) -> tuple[bool, bool]:
+    """(recording-wide, per map object): both reductions at least 30 %, as
+    ``scripts/map_totals.py`` reads them from the report."""
+    s, f, per = r["single"], r["fused"], r["per_target_reduction"]
+    rw = [_reduction(s[k], f[k]) for k in ("trans_m", "param_pct")]
+    obj = [int(f"{100 * per[k]:.0f}") if np.isfinite(per[k]) else None
+           for k in ("trans_m", "param_pct")]
+    return (all(v is not None and v >= 30 for v in rw),
+            all(v is not None and v >= 30 for v in obj))
+
+
+def _score_runs(paths: list[Path], cfg: FusionConfig) -> int:
+    met, fused = [0, 0], []
+    print("| run | translation single → fused (mm) | parameters single → fused (%) | "
+          "gain recording-wide | per map object |")
+    print("| --- | ---: | ---: | --- | --- |")
+    for out in paths:
+        rec = out.parent / out.name.removesuffix("_out")
+        if rec == out or not (rec / "gt").is_dir():
+            print(f"error: {out}: no recording {rec} with ground truth beside it",
+                  file=sys.stderr)
+            return 1
+        r = score(out, rec, cfg)
+        rw, obj = gains(r)
+        met[0] += rw
+        met[1] += obj
+        fused += [(o["trans_m"], o["param_pct"]) for o in r["targets"]]
+        s, f = r["single"], r["fused"]
+        print(f"| {rec.name} | {1e3 * s['trans_m']:.1f} → {1e3 * f['trans_m']:.1f} | "
+              f"{s['param_pct']:.2f} → {f['param_pct']:.2f} | {'yes' if rw else 'no'} | "
+              f"{'yes' if obj else 'no'} |")
+    print(f"\nfusion gain met in {met[0]} of {len(paths)} runs recording-wide, "
+          f"{met[1]} per map object")
+    if fused:
+        t_m, p_pct = np.nanmedian(np.array(fused, np.float64), axis=0)
+        print(f"median over the {len(fused)} map objects matched to a target: "
+              f"{1e3 * t_m:.2f} mm, {p_pct:.3f} %")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("paths", nargs="+", type=Path,
                     help="run output folders, or with --compare two files this wrote")
     ap.add_argument("--compare", action="store_true",
                     help="print the runs whose partitions differ between two files")
+    ap.add_argument("--score", action="store_true",
+                    help="score each replay against the recording beside its run")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a FusionConfig override for the replay (repeatable)")
     args = ap.parse_args(argv)
+    cfg = replace(FusionConfig(), **dataclass_overrides(FusionConfig, args.set))
     if args.compare:
         if len(args.paths) != 2:
             ap.error("--compare takes two files")
@@ -79,12 +161,13 @@ def main(argv: list[str] | None = None) -> int:
                 what = [k for k in ("tracks", "objects") if a[run][k] != b[run][k]]
                 print(f"{run}: {' and '.join(what)} differ")
         return 0
-    out = {}
     for p in args.paths:
         if not (p / "frames.jsonl").is_file():
             print(f"error: {p / 'frames.jsonl'}: no such file", file=sys.stderr)
             return 1
-        out[str(p)] = replay(p)[1]
+    if args.score:
+        return _score_runs(args.paths, cfg)
+    out = {str(p): replay(p, cfg)[1] for p in args.paths}
     json.dump(out, sys.stdout)
     print()
     return 0

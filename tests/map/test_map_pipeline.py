@@ -265,6 +265,39 @@ def test_fusion_replay_of_frames_jsonl_gives_the_runs_map_objects(mapped, tmp_pa
     assert "frames.jsonl: no such file" in capsys.readouterr().err
 
 
+def test_fusion_replay_scores_a_replay_as_the_map_evaluation_does(mapped, tmp_path, capsys):
+    """scripts/fusion_replay.py --score: the replay with the run's own FusionConfig scores
+    as `evaluate_map` scores the run; an override changes the fused map; the recording
+    is looked up beside the run (NAME for NAME_out)."""
+
+    replay = _script("fusion_replay")
+
+    rec, out = mapped
+    want = evaluate_map(rec, out)
+    got = replay.score(out, rec)
+    # the same up to frames.jsonl's rounding (the report prints whole percent)
+    for k in ("single", "fused"):
+        assert got[k] == pytest.approx(want[k], rel=1e-4, nan_ok=True), k
+    assert got["per_target_reduction"] == pytest.approx(want["per_target_reduction"],
+                                                        abs=1e-3, nan_ok=True)
+    assert got["one_to_one"] == want["one_to_one"]
+    (tmp_path / "run").symlink_to(rec)
+    (tmp_path / "run_out").symlink_to(out)
+    assert replay.main(["--score", str(tmp_path / "run_out")]) == 0
+    table = capsys.readouterr().out
+    rw, obj = replay.gains(want)
+    assert (f"| run | {1e3 * want['single']['trans_m']:.1f} → {1e3 * want['fused']['trans_m']:.1f}"
+            in table)
+    assert f"fusion gain met in {int(rw)} of 1 runs recording-wide, {int(obj)} per map" in table
+    # one observation a track: nothing is averaged, so the fused map changes
+    apart = replay.score(out, rec, replace(replay.FusionConfig(), min_observations=99))
+    assert apart["map_objects"] == 0 < want["map_objects"]
+    with pytest.raises(SystemExit, match="no_such_field=1"):
+        replay.main(["--score", str(out), "--set", "no_such_field=1"])
+    assert replay.main(["--score", str(out)]) == 1  # res has no recording "res" beside it
+    assert "no recording" in capsys.readouterr().err
+
+
 def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(mapped):
     """The analysis scripts' join (scripts/measured_by_track.py, param_by_keypoint.py):
     every placed object of the oracle run, with the true target its detection came
