@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from orbitsight.catalog import _sdf_kernel as _k
+
 SECTIONS = 64
 """Segments around the axis of cylinder and cone meshes."""
 
@@ -374,53 +376,55 @@ def primitive_attributes(prim: Primitive) -> np.ndarray:
     return np.concatenate([[prim.r, prim.h], prim.apex, prim.axis])
 
 
-def _safe_unit(v: np.ndarray, n: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    ok = n > _EPS
-    return np.where(ok[..., None], v / np.where(ok, n, 1.0)[..., None], fallback)
-
-
 _PERP_CACHE: dict[bytes, np.ndarray] = {}
 
 
+def _perps(axes: np.ndarray) -> np.ndarray:
+    """(n, 3) radial direction used on each axis itself (as ``_Revolved.normals``)."""
+    if not len(axes):
+        return axes.reshape(0, 3)
+    key = axes.tobytes()
+    out = _PERP_CACHE.get(key)
+    if out is None:
+        out = np.array([_perpendicular(a) for a in axes]).reshape(-1, 3)
+        if len(_PERP_CACHE) > 256:
+            _PERP_CACHE.clear()
+        _PERP_CACHE[key] = out
+    return out
+
+
 class PrimitiveStack:
-    """Every primitive of a model in one vectorised signed distance with its gradient.
+    """Every primitive of a model in one compiled signed distance with its gradient.
 
     ``sdf`` equals the minimum of the primitives' own ``sdf`` (to rounding);
     ``sdf_grad`` also gives the spatial gradient of that minimum (the outward unit
     normal of the nearest surface of the part that attains it), analytic.  Built
     from primitives or from their ``primitive_attributes`` (fast re-instantiation
-    when only the numbers change).
+    when only the numbers change).  The loops are ``catalog._sdf_kernel``'s (Numba).
     """
 
     def __init__(self, kinds: tuple[str, ...], attributes: list[np.ndarray]):
         self.kinds = tuple(kinds)
+        if not self.kinds:
+            raise ValueError("a PrimitiveStack needs at least one primitive")
         # original index of each primitive in the evaluation order (by kind)
         self._order = np.array([i for k in ("box", "sphere", "cylinder", "cone")
                                 for i, kk in enumerate(kinds) if kk == k], np.int64)
         by = {k: [a for kk, a in zip(kinds, attributes, strict=True) if kk == k]
               for k in ("box", "sphere", "cylinder", "cone")}
+        rows = []
         b = np.array(by["box"], np.float64).reshape(-1, 6)
-        self._box = (b[:, 3:6], 0.5 * b[:, 0:3])
+        rows.append(np.hstack([b[:, 3:6], 0.5 * b[:, 0:3], np.zeros((len(b), 5))]))
         s = np.array(by["sphere"], np.float64).reshape(-1, 4)
-        self._sph = (s[:, 1:4], s[:, 0])
+        rows.append(np.hstack([s[:, 1:4], s[:, :1], np.zeros((len(s), 7))]))
         c = np.array(by["cylinder"], np.float64).reshape(-1, 8)
-        self._cyl = (c[:, 5:8], c[:, 2:5], c[:, 0], 0.5 * c[:, 1], self._perps(c[:, 2:5]))
+        rows.append(np.hstack([c[:, 5:8], c[:, 2:5], c[:, :1], 0.5 * c[:, 1:2],
+                               _perps(c[:, 2:5])]))
         k = np.array(by["cone"], np.float64).reshape(-1, 8)
-        self._cone = (k[:, 2:5], k[:, 5:8], k[:, 0], k[:, 1], self._perps(k[:, 5:8]))
-
-    @staticmethod
-    def _perps(axes: np.ndarray) -> np.ndarray:
-        """(1, n, 3) radial direction used on the axis itself (as ``_Revolved.normals``)."""
-        if not len(axes):
-            return axes.reshape(1, 0, 3)
-        key = axes.tobytes()
-        out = _PERP_CACHE.get(key)
-        if out is None:
-            out = np.array([_perpendicular(a) for a in axes]).reshape(1, -1, 3)
-            if len(_PERP_CACHE) > 256:
-                _PERP_CACHE.clear()
-            _PERP_CACHE[key] = out
-        return out
+        rows.append(np.hstack([k[:, 2:5], k[:, 5:8], k[:, 0:2], _perps(k[:, 5:8])]))
+        self._packed = np.ascontiguousarray(np.vstack(rows))
+        self._codes = np.repeat(np.array([_k.BOX, _k.SPHERE, _k.CYLINDER, _k.CONE], np.int64),
+                                [len(b), len(s), len(c), len(k)])
 
     @classmethod
     def from_primitives(cls, prims) -> PrimitiveStack:
@@ -429,125 +433,17 @@ class PrimitiveStack:
 
     def sdf(self, points) -> np.ndarray:
         """(N,) float64 signed distance (minimum over the primitives)."""
-        return self._eval(_points(points), grad=False)[0]
+        return _k.stack_sdf(np.ascontiguousarray(_points(points)), self._codes, self._packed)
 
     def sdf_grad(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(N,) signed distance and (N, 3) its spatial gradient (unit vectors)."""
-        return self._eval(_points(points), grad=True)[:2]
+        return self.sdf_grad_attributes(points)[:2]
 
     def sdf_grad_attributes(self, points):
         """Signed distance (N,), gradient (N, 3), the derivative (N, 8) of the signed
         distance with respect to the ``primitive_attributes`` of the primitive that
         attains the minimum (zero-padded; axes held fixed), and that primitive's index
         (N,) in construction order."""
-        return self._eval(_points(points), grad=True)
-
-    def _eval(self, q: np.ndarray, grad: bool):
-        vals, grads = [], []
-        for fn, args in ((self._box_eval, self._box), (self._sph_eval, self._sph),
-                         (self._cyl_eval, self._cyl), (self._cone_eval, self._cone)):
-            if len(args[0]):
-                v, g = fn(q, *args, grad)
-                vals.append(v)
-                grads.append(g)
-        v = np.concatenate(vals, axis=1) if len(vals) > 1 else vals[0]
-        i = np.argmin(v, axis=1)
-        rows = np.arange(len(q))
-        s = v[rows, i]
-        if not grad:
-            return s, None
-        g = np.concatenate([gg[0] for gg in grads], axis=1) if len(grads) > 1 else grads[0][0]
-        dA = np.concatenate([gg[1] for gg in grads], axis=1) if len(grads) > 1 else grads[0][1]
-        return s, g[rows, i], dA[rows, i], self._order[i]
-
-    @staticmethod
-    def _box_eval(q, c, hs, grad):
-        d = q[:, None, :] - c[None]
-        qq = np.abs(d) - hs[None]
-        mq = np.maximum(qq, 0.0)
-        out = np.sqrt(np.sum(mq * mq, axis=2))
-        inq = qq.max(axis=2)
-        v = out + np.minimum(inq, 0.0)
-        if not grad:
-            return v, None
-        sgn = np.where(d < 0.0, -1.0, 1.0)
-        face = np.zeros_like(d)
-        np.put_along_axis(face, np.argmax(qq, axis=2)[..., None], 1.0, axis=2)
-        pos = out > _EPS
-        g = sgn * np.where(pos[..., None], mq / np.where(pos, out, 1.0)[..., None], face)
-        dA = np.concatenate([-0.5 * np.abs(g), -g, np.zeros(g.shape[:2] + (2,))], axis=2)
-        return v, (g, dA)
-
-    @staticmethod
-    def _sph_eval(q, c, r, grad):
-        d = q[:, None, :] - c[None]
-        n = np.sqrt(np.sum(d * d, axis=2))
-        v = n - r[None]
-        if not grad:
-            return v, None
-        g = _safe_unit(d, n, np.array([0.0, 0.0, 1.0]))
-        z = np.zeros(g.shape[:2] + (1,))
-        return v, (g, np.concatenate([z - 1.0, -g, z, z, z, z], axis=2))
-
-    @staticmethod
-    def _revolve(q, o, a):
-        d = q[:, None, :] - o[None]
-        z = np.einsum("nkj,kj->nk", d, a)
-        radial = d - z[..., None] * a[None]
-        rho = np.sqrt(np.sum(radial * radial, axis=2))
-        return z, radial, rho
-
-    @classmethod
-    def _cyl_eval(cls, q, c, a, r, hh, perp, grad):
-        z, radial, rho = cls._revolve(q, c, a)
-        dr = rho - r[None]
-        dz = np.abs(z) - hh[None]
-        mr, mz = np.maximum(dr, 0.0), np.maximum(dz, 0.0)
-        out = np.sqrt(mr * mr + mz * mz)
-        v = np.minimum(np.maximum(dr, dz), 0.0) + out
-        if not grad:
-            return v, None
-        pos = out > _EPS
-        den = np.where(pos, out, 1.0)
-        side = dr >= dz
-        g_r = np.where(pos, mr / den, side.astype(float))
-        g_zu = np.where(pos, mz / den, (~side).astype(float))
-        g_z = g_zu * np.where(z < 0.0, -1.0, 1.0)
-        ru = _safe_unit(radial, rho, perp)
-        g = g_r[..., None] * ru + g_z[..., None] * a[None]
-        zero = np.zeros(g.shape[:2] + (3,))
-        dA = np.concatenate([-g_r[..., None], -0.5 * g_zu[..., None], zero, -g], axis=2)
-        return v, (g, dA)
-
-    @classmethod
-    def _cone_eval(cls, q, o, a, r, h, perp, grad):
-        z, radial, rho = cls._revolve(q, o, a)
-        R, H = r[None], h[None]
-        # slant segment (0, 0) -> (r, h)
-        L2 = R * R + H * H
-        t = np.clip((rho * R + z * H) / L2, 0.0, 1.0)
-        er, ez = rho - t * R, z - t * H
-        d1 = np.sqrt(er * er + ez * ez)
-        # base segment (r, h) -> (0, h)
-        cr = np.clip(rho, 0.0, R)
-        fr, fz = rho - cr, z - H
-        d2 = np.sqrt(fr * fr + fz * fz)
-        inside = (z >= 0.0) & (z <= H) & (rho * H <= R * z)
-        first = d1 <= d2
-        dist = np.where(first, d1, d2)
-        v = np.where(inside, -dist, dist)
-        if not grad:
-            return v, None
-        sl = np.sqrt(L2)
-        gr = np.where(first, er, fr)
-        gz = np.where(first, ez, fz)
-        pos = dist > _EPS
-        den = np.where(pos, dist, 1.0) * np.where(inside, -1.0, 1.0)
-        g_r = np.where(pos, gr / den, np.where(first, H / sl, 0.0))
-        g_z = np.where(pos, gz / den, np.where(first, -R / sl, 1.0))
-        ru = _safe_unit(radial, rho, perp)
-        g = g_r[..., None] * ru + g_z[..., None] * a[None]
-        wt = np.where(first, t, 1.0)  # envelope: how the closest point moves with r, h
-        dA = np.concatenate([(-g_r * wt)[..., None], (-g_z * wt)[..., None], -g,
-                             np.zeros(g.shape[:2] + (3,))], axis=2)
-        return v, (g, dA)
+        s, g, dA, win = _k.stack_sdf_grad(np.ascontiguousarray(_points(points)), self._codes,
+                                          self._packed)
+        return s, g, dA, self._order[win]
