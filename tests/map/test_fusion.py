@@ -362,7 +362,7 @@ def test_a_few_frames_that_saw_the_part_outweigh_many_guesses():
             assert abs(o.params[name] - true) > 0.5 * abs(guess - true), (cls, measured)
 
 
-def test_a_bound_past_the_measured_spread_is_left_out_when_measurements_outnumber_bounds():
+def test_a_bound_past_the_measured_spread_is_left_out_unless_bounds_far_outnumber_measurements():
     # f3496601's tank: C measured 0.355-0.439 in 9 frames (true 0.368) and bounded at
     # 0.114, 0.349 and 0.592 in 3 with a dome out of view; the 0.9 quantile of the three
     # (0.543) fused it 47 % long.  Where bounds outnumber measurements they stand.
@@ -389,3 +389,12 @@ def test_a_bound_past_the_measured_spread_is_left_out_when_measurements_outnumbe
     # as f1594601's rail: a few short measurements and more bounds, which stand
     many = [0.54, 0.55, 0.56, 0.55, 0.54, 0.56, 0.55, 0.55, 0.54, 0.56]
     assert fused(measured[:3], many, FusionConfig()) == pytest.approx(np.quantile(many, 0.9))
+    # f3997102's nearly spherical tank (true C 0.002): 9 frames measured C, 15 bounded it,
+    # 7 of them with an overshoot; under twice as many bounds as measurements: trimmed
+    sphere = [0.0, 0.031, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    over = [0.299, 0.004, 0.0, 0.0, 0.0, 0.011, 0.043, 0.324, 0.0, 0.318, 0.302, 0.303,
+            0.223, 0.111, 0.28]
+    assert FusionConfig().bound_trim_ratio == 2.0
+    assert fused(sphere, over, FusionConfig()) < 0.05
+    assert fused(sphere, over, FusionConfig(bound_trim_ratio=1.0)) == pytest.approx(
+        np.quantile(over, 0.9))

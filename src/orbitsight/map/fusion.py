@@ -115,14 +115,23 @@ class FusionConfig:
     view, ``Observation.open_sides``) and measured in fewer than ``min_measured`` is at
     least this quantile of those bounds."""
     bound_trim: bool = True
-    """When the observations that measured such a parameter are at least as many as
-    those that bound it (and two or more), a bound beyond the measured ones' spread
-    (their median + ``trim_mads`` scaled MADs, at least ``trim_floor_m``) is left out
-    before the quantile: a fit's overshoot, not a size seen.  f3496601's tank, C
-    measured 0.355-0.439 in 9 frames (true 0.368) and bounded at 0.114, 0.349 and 0.592
-    in 3 with a dome out of view, fused at 0.543 without it, 0.400 with it.  Where the
-    bounds outnumber the measurements they stand: f1594601's rail, A measured 0.598
-    (28 % short) in 6 frames and bounded near the truth in 47 (docs/map.md, *Fusion*)."""
+    """When the observations that bound such a parameter are at most
+    ``bound_trim_ratio`` times as many as those that measured it (two or more), a bound
+    beyond the measured ones' spread (their median + ``trim_mads`` scaled MADs, at least
+    ``trim_floor_m``) is left out before the quantile: a fit's overshoot, not a size
+    seen.  f3496601's tank, C measured 0.355-0.439 in 9 frames (true 0.368) and bounded
+    at 0.114, 0.349 and 0.592 in 3 with a dome out of view, fused at 0.543 without it,
+    0.400 with it.  Where the bounds far outnumber the measurements they stand:
+    f1594601's rail, A measured 0.598 (28 % short) in 6 frames and bounded near the
+    truth in 47 (docs/map.md, *Fusion*)."""
+    bound_trim_ratio: float = 2.0
+    """``bound_trim``'s limit on bounding over measuring observations.  f3997102's nearly
+    spherical tank (true C 0.002): C measured 0-0.03 in 9 frames, bounded at 0-0.32 in
+    15 with a dome out of view; with 1 the 15 stood untrimmed and the fused C was their
+    0.9 quantile, 0.31, the tank 155 mm off; with 2, C 0.002.  Replayed over the 200 map
+    runs (``scripts/fusion_replay.py``) 2 and 4 move that map object alone; no limit at
+    all also trims f1594601's rail (47 bounds near the truth against 6 measured frames
+    28 % short) and loses its gain per map object (docs/map.md, *Fusion*)."""
     grow_only_sides: tuple[str, ...] = ("solar_panel",)
     """Classes whose observations seen in part are moved onto the fused parameters only
     where those are larger than the extent seen (``fit.sides.keep_seen_sides``'s
@@ -413,7 +422,8 @@ class Track:
             if not bound.any():
                 continue
             bounds = pv[bound, j]
-            if cfg.bound_trim and 2 <= seen.sum() and bound.sum() <= seen.sum():
+            if (cfg.bound_trim and 2 <= seen.sum()
+                    and bound.sum() <= cfg.bound_trim_ratio * seen.sum()):
                 med, radius = _trim_band(pv[seen, j], cfg.trim_mads, cfg.trim_floor_m)
                 bounds = bounds[bounds <= med + radius]
             # the object is at least as large as most of its bounds
