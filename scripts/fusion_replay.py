@@ -7,11 +7,12 @@ gave the fusion, so feeding them to ``ObjectFusion`` again replays the run's fus
     python scripts/fusion_replay.py --compare old.json new.json
 
 Per run (an ``orbitsight run`` output folder) it writes the track each estimate joined
-and the map object each ended in, both numbered in order of first appearance.  A run
-whose two partitions are the same with either code gives the map the same fused
-estimates every frame (``ObjectFusion.current``, which the obstacle layer uses) and at
-the end (``objects``), so its scene is the same up to frames.jsonl's rounding; the runs
-``--compare`` prints need a full rerun.  The thirtieth session screened its fusion gate
+and the map object each ended in, both numbered in order of first appearance.  For a
+change to the association alone, a run whose two partitions are the same with either
+code gives the map the same fused estimates every frame (``ObjectFusion.current``, which
+the obstacle layer uses) and at the end (``objects``), so its scene is the same up to
+frames.jsonl's rounding; the runs ``--compare`` prints need a full rerun (a change to
+the estimates themselves: ``--differs`` below).  The thirtieth session screened its fusion gate
 this way: 5 of 110 runs changed.
 
     python scripts/fusion_replay.py --score OUT/eval-map/*_out [--set range_power=1]
@@ -23,6 +24,17 @@ the replay's (its obstacles as the run wrote them) against the recording beside 
 and the runs meeting the fusion gain, recording-wide and per map object, as
 ``scripts/map_totals.py`` counts them.  The thirty-eighth session compared observation
 weights this way (docs/map.md, *Fusion*).
+
+    python scripts/fusion_replay.py --differs OUT/eval-map/*_out --set bound_trim_ratio=2
+
+A change that keeps the partitions can still move the fused estimates (a size's trim, a
+weight), and the obstacle layer explains each frame's depth with every track's fused
+estimate as it stands then.  ``--differs`` replays each run twice, with the default
+``FusionConfig`` and with the ``--set`` overrides, and prints the runs whose fused
+estimates (``current`` and ``objects``) differ after some frame, with the first such
+frame and how many of the final map objects differ: the runs a full rerun must cover.
+The thirty-ninth session found its bound-trim limit's six this way, of which one's final
+map differed.
 """
 
 from __future__ import annotations
@@ -105,6 +117,32 @@ def gains(r: dict) -> tuple[bool, bool]:
             all(v is not None and v >= 30 for v in obj))
 
 
+def _state_of(o) -> tuple:
+    return (o.class_name, tuple(sorted(o.params.items())), o.T_world_obj.tobytes())
+
+
+def _state(fusion: ObjectFusion) -> list[tuple]:
+    return [(o.id, *_state_of(o)) for o in fusion.current() + fusion.objects()]
+
+
+def first_difference(out: Path, cfg: FusionConfig,
+                     base: FusionConfig | None = None) -> tuple[int | None, int]:
+    """(first frame after which the fused estimates of ``out``'s replay with ``cfg``
+    differ from those with ``base`` (default: the default FusionConfig), or None; the
+    number of final map objects that differ)."""
+    a, b = ObjectFusion(base or FusionConfig()), ObjectFusion(cfg)
+    first = None
+    for frame in read_frames_jsonl(Path(out) / "frames.jsonl"):
+        a.update(frame["frame"], _estimates(frame))
+        b.update(frame["frame"], _estimates(frame))
+        if first is None and _state(a) != _state(b):
+            first = frame["frame"]
+    oa, ob = a.objects(), b.objects()
+    changed = abs(len(oa) - len(ob)) + sum(_state_of(x) != _state_of(y)
+                                           for x, y in zip(oa, ob, strict=False))
+    return first, changed
+
+
 def _score_runs(paths: list[Path], cfg: FusionConfig) -> int:
     met, fused = [0, 0], []
     print("| run | translation single → fused (mm) | parameters single → fused (%) | "
@@ -142,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="print the runs whose partitions differ between two files")
     ap.add_argument("--score", action="store_true",
                     help="score each replay against the recording beside its run")
+    ap.add_argument("--differs", action="store_true",
+                    help="print the runs whose fused estimates differ at some frame "
+                         "between the default FusionConfig and the --set overrides")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="a FusionConfig override for the replay (repeatable)")
     args = ap.parse_args(argv)
@@ -167,6 +208,17 @@ def main(argv: list[str] | None = None) -> int:
             return 1
     if args.score:
         return _score_runs(args.paths, cfg)
+    if args.differs:
+        if not args.set:
+            ap.error("--differs compares against --set overrides; give at least one")
+        n = 0
+        for p in args.paths:
+            first, changed = first_difference(p, cfg)
+            if first is not None:
+                n += 1
+                print(f"{p}: differs after frame {first}; {changed} final map objects differ")
+        print(f"{n} of {len(args.paths)} runs differ")
+        return 0
     out = {str(p): replay(p, cfg)[1] for p in args.paths}
     json.dump(out, sys.stdout)
     print()

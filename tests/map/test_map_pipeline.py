@@ -298,6 +298,27 @@ def test_fusion_replay_scores_a_replay_as_the_map_evaluation_does(mapped, tmp_pa
     assert "no recording" in capsys.readouterr().err
 
 
+def test_fusion_replay_differs_lists_the_runs_a_fusion_change_moves(mapped, capsys):
+    """scripts/fusion_replay.py --differs: an override equal to the default moves nothing,
+    one that reweights the observations moves the fused estimates from some frame on."""
+
+    replay = _script("fusion_replay")
+
+    _, out = mapped
+    same = replace(replay.FusionConfig(), range_power=replay.FusionConfig().range_power)
+    assert replay.first_difference(out, same) == (None, 0)
+    first, changed = replay.first_difference(out, replace(replay.FusionConfig(), range_power=0.0))
+    frames = [f["frame"] for f in read_frames_jsonl(out / "frames.jsonl")]
+    assert first in frames and changed >= 1
+    assert replay.main(["--differs", str(out), "--set", "range_power=0"]) == 0
+    assert capsys.readouterr().out == (f"{out}: differs after frame {first}; {changed} final "
+                                       f"map objects differ\n1 of 1 runs differ\n")
+    assert replay.main(["--differs", str(out), "--set", "range_power=2"]) == 0
+    assert capsys.readouterr().out == "0 of 1 runs differ\n"
+    with pytest.raises(SystemExit):
+        replay.main(["--differs", str(out)])  # nothing to compare against
+
+
 def test_placed_with_truth_pairs_each_placed_object_with_its_detections_target(mapped):
     """The analysis scripts' join (scripts/measured_by_track.py, param_by_keypoint.py):
     every placed object of the oracle run, with the true target its detection came
