@@ -12,7 +12,7 @@ Two orders are not the obvious ones: ``np.sum`` over 3 components adds
 ``(x0 + x1) + x2``, and ``np.einsum("nkj,kj->nk")`` (the axial coordinate of the
 revolved parts) adds ``(x0 + x2) + x1``.
 
-Packed layout, one row of ``PACK`` floats per primitive, in evaluation order (the
+Packed layout, one row of 11 floats per primitive, in evaluation order (the
 boxes, spheres, cylinders and cones, each kind in construction order):
 
 * box (``BOX``): centre 0:3, half sizes 3:6;
@@ -35,7 +35,6 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True, "boundscheck": False}
 
 BOX, SPHERE, CYLINDER, CONE = 0, 1, 2, 3
-PACK = 11
 _EPS = 1e-12
 
 
