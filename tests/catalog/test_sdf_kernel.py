@@ -1,4 +1,8 @@
-"""The compiled ``PrimitiveStack`` against the NumPy form it replaced, to the bit."""
+"""The compiled ``PrimitiveStack`` against the NumPy form it replaced, to the bit.
+
+Exact on this machine's NumPy (2.4): the kernel repeats the NumPy form's summation
+orders, ``np.einsum``'s included, so a NumPy whose einsum adds in another order would
+fail here first, and a fit would then differ from the NumPy form's in the last bits."""
 
 import numpy as np
 import pytest
