@@ -63,31 +63,56 @@ def _revolve(q, P, i):
 
 
 @numba.njit(**_JIT)
-def _value(q, kind, P, i):
-    """Signed distance of the point q (3,) to packed primitive i."""
-    if kind == BOX:
-        a0 = abs(q[0] - P[i, 0]) - P[i, 3]
-        a1 = abs(q[1] - P[i, 1]) - P[i, 4]
-        a2 = abs(q[2] - P[i, 2]) - P[i, 5]
-        m0, m1, m2 = _max(a0, 0.0), _max(a1, 0.0), _max(a2, 0.0)
-        inq = _max(_max(a0, a1), a2)
-        return math.sqrt((m0 * m0 + m1 * m1) + m2 * m2) + _min(inq, 0.0)
-    if kind == SPHERE:
-        d0, d1, d2 = q[0] - P[i, 0], q[1] - P[i, 1], q[2] - P[i, 2]
-        return math.sqrt((d0 * d0 + d1 * d1) + d2 * d2) - P[i, 3]
-    z, _, _, _, rho = _revolve(q, P, i)
-    if kind == CYLINDER:
-        dr, dz = rho - P[i, 6], abs(z) - P[i, 7]
-        mr, mz = _max(dr, 0.0), _max(dz, 0.0)
-        return _min(_max(dr, dz), 0.0) + math.sqrt(mr * mr + mz * mz)
+def _box(q, P, i):
+    """A box's per-axis excess a (3 values), its positive part m (3) and |m|."""
+    a0 = abs(q[0] - P[i, 0]) - P[i, 3]
+    a1 = abs(q[1] - P[i, 1]) - P[i, 4]
+    a2 = abs(q[2] - P[i, 2]) - P[i, 5]
+    m0, m1, m2 = _max(a0, 0.0), _max(a1, 0.0), _max(a2, 0.0)
+    return a0, a1, a2, m0, m1, m2, math.sqrt((m0 * m0 + m1 * m1) + m2 * m2)
+
+
+@numba.njit(**_JIT)
+def _sphere(q, P, i):
+    """The offset from a sphere's centre (3 values) and its length."""
+    d0, d1, d2 = q[0] - P[i, 0], q[1] - P[i, 1], q[2] - P[i, 2]
+    return d0, d1, d2, math.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+
+
+@numba.njit(**_JIT)
+def _cylinder(z, rho, P, i):
+    """A cylinder's radial and axial excess, their positive parts and their length."""
+    dr, dz = rho - P[i, 6], abs(z) - P[i, 7]
+    mr, mz = _max(dr, 0.0), _max(dz, 0.0)
+    return dr, dz, mr, mz, math.sqrt(mr * mr + mz * mz)
+
+
+@numba.njit(**_JIT)
+def _cone(z, rho, P, i):
+    """A cone's nearest point on the slant (parameter t, offset er, ez, distance d1) and
+    on the base (offset fr, fz, distance d2), and whether (rho, z) lies inside."""
     R, H = P[i, 6], P[i, 7]
     t = _clip((rho * R + z * H) / (R * R + H * H), 0.0, 1.0)
     er, ez = rho - t * R, z - t * H
-    d1 = math.sqrt(er * er + ez * ez)
     fr, fz = rho - _clip(rho, 0.0, R), z - H
-    d2 = math.sqrt(fr * fr + fz * fz)
-    dist = d1 if d1 <= d2 else d2
     inside = (z >= 0.0) and (z <= H) and (rho * H <= R * z)
+    return t, er, ez, math.sqrt(er * er + ez * ez), fr, fz, math.sqrt(fr * fr + fz * fz), inside
+
+
+@numba.njit(**_JIT)
+def _value(q, kind, P, i):
+    """Signed distance of the point q (3,) to packed primitive i."""
+    if kind == BOX:
+        a0, a1, a2, _, _, _, out = _box(q, P, i)
+        return out + _min(_max(_max(a0, a1), a2), 0.0)
+    if kind == SPHERE:
+        return _sphere(q, P, i)[3] - P[i, 3]
+    z, _, _, _, rho = _revolve(q, P, i)
+    if kind == CYLINDER:
+        dr, dz, _, _, out = _cylinder(z, rho, P, i)
+        return _min(_max(dr, dz), 0.0) + out
+    _, _, _, d1, _, _, d2, inside = _cone(z, rho, P, i)
+    dist = d1 if d1 <= d2 else d2
     return -dist if inside else dist
 
 
@@ -98,11 +123,7 @@ def _derivatives(q, kind, P, i, g, dA, k):
     for j in range(8):
         dA[k, j] = 0.0
     if kind == BOX:
-        a0 = abs(q[0] - P[i, 0]) - P[i, 3]
-        a1 = abs(q[1] - P[i, 1]) - P[i, 4]
-        a2 = abs(q[2] - P[i, 2]) - P[i, 5]
-        m0, m1, m2 = _max(a0, 0.0), _max(a1, 0.0), _max(a2, 0.0)
-        out = math.sqrt((m0 * m0 + m1 * m1) + m2 * m2)
+        a0, a1, a2, m0, m1, m2, out = _box(q, P, i)
         face = 0 if a0 >= a1 and a0 >= a2 else (1 if a1 >= a2 else 2)  # np.argmax
         for j in range(3):
             m = m0 if j == 0 else (m1 if j == 1 else m2)
@@ -112,8 +133,7 @@ def _derivatives(q, kind, P, i, g, dA, k):
             dA[k, 3 + j] = -g[k, j]
         return
     if kind == SPHERE:
-        d0, d1, d2 = q[0] - P[i, 0], q[1] - P[i, 1], q[2] - P[i, 2]
-        n = math.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+        d0, d1, d2, n = _sphere(q, P, i)
         if n > _EPS:
             g[k, 0], g[k, 1], g[k, 2] = d0 / n, d1 / n, d2 / n
         else:
@@ -124,9 +144,7 @@ def _derivatives(q, kind, P, i, g, dA, k):
         return
     z, r0, r1, r2, rho = _revolve(q, P, i)
     if kind == CYLINDER:
-        dr, dz = rho - P[i, 6], abs(z) - P[i, 7]
-        mr, mz = _max(dr, 0.0), _max(dz, 0.0)
-        out = math.sqrt(mr * mr + mz * mz)
+        dr, dz, mr, mz, out = _cylinder(z, rho, P, i)
         if out > _EPS:
             g_r, g_zu = mr / out, mz / out
         else:
@@ -135,20 +153,14 @@ def _derivatives(q, kind, P, i, g, dA, k):
         wt = 1.0
     else:
         R, H = P[i, 6], P[i, 7]
-        L2 = R * R + H * H
-        t = _clip((rho * R + z * H) / L2, 0.0, 1.0)
-        er, ez = rho - t * R, z - t * H
-        d1 = math.sqrt(er * er + ez * ez)
-        fr, fz = rho - _clip(rho, 0.0, R), z - H
-        d2 = math.sqrt(fr * fr + fz * fz)
+        t, er, ez, d1, fr, fz, d2, inside = _cone(z, rho, P, i)
         first = d1 <= d2
         dist = d1 if first else d2
-        inside = (z >= 0.0) and (z <= H) and (rho * H <= R * z)
         if dist > _EPS:
             den = dist * (-1.0 if inside else 1.0)
             g_r, g_z = (er if first else fr) / den, (ez if first else fz) / den
         else:
-            sl = math.sqrt(L2)
+            sl = math.sqrt(R * R + H * H)
             g_r, g_z = (H / sl, -R / sl) if first else (0.0, 1.0)
         g_zu = 0.0
         wt = t if first else 1.0
