@@ -225,6 +225,31 @@ def test_in_open_space_the_height_comes_from_the_standoffs(noise):
     assert extra["standoff_shift_m"] == pytest.approx(0.075 - s_true, abs=0.003)
 
 
+def test_in_open_space_the_standoffs_ends_outside_a_cut_mask_still_give_the_height():
+    # a degraded mask cut the standoffs 2 cm short of their feet: the refined points
+    # reach only the part near the bar, and the ring around the mask (from a few pixels
+    # out) holds their last 12 mm (f4097203d's floating rail: S at the catalog's lower
+    # bound in 14 of its 60 RGB-D frames)
+    T_true, s_true = _pose(), 0.08
+    T_fit = _shifted(T_true, s_true - 0.075)
+    params = {"A": 0.5, "S": 0.075}
+    legs = _standoffs(T_true, 0.5, s_true, n=600)
+    z = transform_points(np.linalg.inv(T_true), legs)[:, 2]
+    pts = np.vstack([_bar(T_true, 0.5, s_true), legs[z >= 0.02]])
+    ends = legs[z < 0.012][:20]  # fewer than SupportConfig.min_points: still open space
+    far = transform_points(T_true, np.c_[np.full(10, 0.25), np.zeros(10), np.full(10, -0.4)])
+    ring = np.vstack([ends, far, np.full((3, 3), np.nan)])  # the hull far behind, no depth
+    alone = standoff_height("handrail", T_fit, params, pts, ring, 1.0,
+                            SupportConfig(standoff_ring=False))
+    assert alone is not None and alone[1]["S"] < s_true - 0.015  # the refined points' reach
+    out = standoff_height("handrail", T_fit, params, pts, ring, 1.0)
+    # the ring's median reach: the middle of its 12 mm, not the feet
+    assert out is not None and out[1]["S"] == pytest.approx(s_true - 0.006, abs=0.004)
+    assert out[2]["standoff_points"] == alone[2]["standoff_points"] + len(ends)
+    few = standoff_height("handrail", T_fit, params, pts, np.vstack([ends[:4], far]), 1.0)
+    assert few is not None and few[1]["S"] == pytest.approx(alone[1]["S"])  # 4 < 5 ends
+
+
 @pytest.mark.parametrize("case", ["surface in reach", "lit around", "bar only", "not mounted",
                                   "no ring"])
 def test_the_standoffs_give_no_height_unless_in_open_space(case):
@@ -354,3 +379,11 @@ def test_a_rail_fitted_upside_down_with_its_height_unmeasured_is_turned_by_the_d
                            (upside_down, guess, None, cfg),
                            (upside_down, guess, view, FitConfig(turn_past_margin=None))):
         assert _turn_by_view(tpl, best, ex, pts, v, c)[0] is best
+
+
+def test_the_rings_standoff_ends_count_with_sensor_depth_only():
+    # stereo spreads a rail's depth past its silhouette, into the ring
+    from orbitsight.fit.object import FitConfig
+
+    assert FitConfig().for_depth("sensor").support.standoff_ring
+    assert not FitConfig().for_depth("stereo").support.standoff_ring

@@ -322,6 +322,13 @@ class FitConfig:
     degrees off (f1494503's rail 150-160 -> 29-39 degrees), for one as wrong either way
     (102 -> 122) and for none of the 51 others."""
 
+    support_stereo_ring: bool = False
+    """``SupportConfig.standoff_ring`` with stereo depth.  Off: stereo's depth spills past
+    a rail's silhouette into the ring, and over the 31 stereo rail estimates of the map
+    runs that the ring changes (every frame of the 103 stereo runs with a handrail,
+    fortieth session) S went from 5.6 % off at the median to 7.1-21.4 % (the ring's
+    0.5 to 0.95 quantile), map60's rail 6 % short to 34 % long at 0.95."""
+
     support_stereo_z2: float = 0.004
     """``SupportConfig.inlier_z2`` with stereo depth: the residual layer's stereo
     plane noise (docs/map.md).  With 8 mm alone, stereo's scatter on the hull put
@@ -357,7 +364,8 @@ class FitConfig:
         if source == "stereo":
             cfg = replace(cfg, bar_min_depth=self.bar_min_depth_stereo)
         if source == "stereo" and cfg.support is not None:
-            cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2))
+            cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2,
+                                                standoff_ring=self.support_stereo_ring))
         return cfg
 
 

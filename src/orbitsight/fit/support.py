@@ -122,6 +122,26 @@ class SupportConfig:
     brightest channel is at most this (0-255): the black sky, not a lit hull."""
     standoff_band_m: float = 0.03
     """A standoff's points lie within this of its axis along the bar (|x| = A/2)."""
+    standoff_ring: bool = True
+    """``standoff_height`` also takes the standoffs' points that lie in the ring around
+    the detector's mask (within the catalog's reach of the bar): a mask cut short of the
+    far ends (eroded or shifted) leaves the refined points' reach short, and S at the
+    catalog's lower bound (f4097203d's floating rail, true S 0.081: 14 of its 60 RGB-D
+    frames at 0.05, the refined points reaching 6.0-6.5 cm from the bar's axis and the
+    ring's 9.3-9.6 cm; fused 18 % short; fortieth session).  Their reach
+    (``standoff_ring_quantile`` of their distances) counts where it is the larger.
+    Sensor depth only (``FitConfig.support_stereo_ring``): stereo spreads a rail's depth
+    past its silhouette, into the ring."""
+    standoff_ring_quantile: float = 0.5
+    """The ring's reach: this quantile of its standoff points' distances from the bar's
+    axis.  The ring holds a standoff's part outside the mask more sparsely than the mask
+    holds the rest, and points past the feet too: over the 85 RGB-D rail estimates of the
+    map runs that the ring changes (every frame of the 103 RGB-D runs with a handrail
+    screened, fortieth session), S off by 7.7 % at the median without the ring (35 over
+    10 %), 3.4 % with its 0.95 quantile (15 over 10 %), 3.0 % with 0.9 (15), 3.2 % with
+    0.8 (13), 3.6 % with 0.5 (4)."""
+    standoff_ring_min_points: int = 5
+    """Fewest such points in the ring for their reach to count."""
     standoff_quantile: float = 0.95
     """Their reach from the bar's axis: this quantile of their distances from it."""
 
@@ -302,8 +322,10 @@ def standoff_height(class_name: str, T_cam_obj: np.ndarray, params: dict[str, fl
     be (``onto_support``'s reach), so the standoffs' far ends are the silhouette.
     The height is then the reach of the refined ``points_cam`` (M, 3) on the
     standoffs (within ``standoff_band_m`` of |x| = A/2, outside the bar) from the
-    bar's axis, less the axis offset, clipped to the catalog range; the bar stays
-    where it was seen and the turn about it is kept."""
+    bar's axis, less the axis offset, clipped to the catalog range; with
+    ``cfg.standoff_ring`` the ring's points on the standoffs within the catalog's reach
+    give the reach where theirs is the larger.  The bar stays where it was seen and the
+    turn about it is kept."""
     spec = SUPPORT_PARAM.get(class_name)
     if (spec is None or support is None or points_cam is None or "A" not in params
             or not open_share >= cfg.open_share):
@@ -315,15 +337,25 @@ def standoff_height(class_name: str, T_cam_obj: np.ndarray, params: dict[str, fl
         return None  # depth where the surface could be: not open space
     h = params[spec.param]
     axis_z = h + spec.axis_offset_m
-    q = (np.asarray(points_cam, np.float64).reshape(-1, 3) - t) @ R
-    radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
-    # below the bar: farther from its axis than the bar is wide
-    on = ((np.abs(np.abs(q[:, 0]) - 0.5 * params["A"]) <= cfg.standoff_band_m)
-          & (radial > 2 * spec.axis_offset_m))
-    if on.sum() < cfg.standoff_min_points:
+
+    def on_standoffs(q):  # distances from the bar's axis of the points on the standoffs
+        radial = np.hypot(q[:, 1], q[:, 2] - axis_z)
+        # below the bar: farther from its axis than the bar is wide
+        return radial[(np.abs(np.abs(q[:, 0]) - 0.5 * params["A"]) <= cfg.standoff_band_m)
+                      & (radial > 2 * spec.axis_offset_m)]
+
+    radial = on_standoffs((np.asarray(points_cam, np.float64).reshape(-1, 3) - t) @ R)
+    if len(radial) < cfg.standoff_min_points:
         return None
-    new_h = float(np.clip(np.quantile(radial[on], cfg.standoff_quantile) - spec.axis_offset_m,
-                          lo, hi))
+    reach = float(np.quantile(radial, cfg.standoff_quantile))
+    count = len(radial)
+    if cfg.standoff_ring:  # the standoffs' ends outside a mask cut short of them
+        ends = on_standoffs(ring[np.all(np.isfinite(ring), axis=1)])
+        ends = ends[ends <= hi + spec.axis_offset_m + cfg.margin_m]
+        if len(ends) >= cfg.standoff_ring_min_points:
+            reach = max(reach, float(np.quantile(ends, cfg.standoff_ring_quantile)))
+            count += len(ends)
+    new_h = float(np.clip(reach - spec.axis_offset_m, lo, hi))
     T = keep_seen_part(class_name, T_cam_obj, h, new_h)  # the bar's centre stays
-    return T, {**params, spec.param: new_h}, {"standoff_points": int(on.sum()),
+    return T, {**params, spec.param: new_h}, {"standoff_points": count,
                                               "standoff_shift_m": float(h - new_h)}
