@@ -398,3 +398,31 @@ def test_a_bound_past_the_measured_spread_is_left_out_unless_bounds_far_outnumbe
     assert fused(sphere, over, FusionConfig()) < 0.05
     assert fused(sphere, over, FusionConfig(bound_trim_ratio=1.0)) == pytest.approx(
         np.quantile(over, 0.9))
+
+
+@pytest.mark.parametrize("bound", [0.79, 1.3])
+def test_a_size_only_bounds_hold_is_at_least_the_catalogs_middle_in_the_output_map(bound):
+    # f4097202's solar panel: its hinge side out of view in every frame, L bounded at
+    # 0.79 and measured in none (true 1.08); the output map takes at least the catalog's
+    # middle, 1.10, its seen side where it was seen, and the estimates the frames use
+    # (association, the obstacle layer) keep the bound
+    T = S.pose([0.2, -0.1, 1.4], [0.2, -0.3, 0.1])
+
+    def fused(cfg):
+        fusion = ObjectFusion(cfg)
+        for f in range(6):
+            e = S.estimate("solar_panel", T, params={"L": bound, "W": 0.6, "T": 0.035})
+            e.extra["open_sides"], e.extra["unmeasured"] = ("-x",), ("L",)
+            fusion.update(f, [e])
+        return fusion
+
+    fusion = fused(FusionConfig())
+    (o,), (c,) = fusion.objects(), fusion.current()
+    assert c.params["L"] == pytest.approx(bound)
+    assert o.params["L"] == pytest.approx(max(bound, 1.1)) and o.lower_bounds == ("L",)
+    seen_end = T[:3, 3] + 0.5 * bound * T[:3, 0]  # the +x end, seen in every frame
+    np.testing.assert_allclose(o.T_world_obj[:3, 3] + 0.5 * o.params["L"] * o.T_world_obj[:3, 0],
+                               seen_end, atol=1e-9)
+    assert o.param_std["L"] == pytest.approx((1.6 - bound) / np.sqrt(12.0))
+    (plain,) = fused(FusionConfig(bound_middle=False)).objects()
+    assert plain.params["L"] == pytest.approx(bound)

@@ -132,6 +132,14 @@ class FusionConfig:
     runs (``scripts/fusion_replay.py``) 2 and 4 move that map object alone; no limit at
     all also trims f1594601's rail (47 bounds near the truth against 6 measured frames
     28 % short) and loses its gain per map object (docs/map.md, *Fusion*)."""
+    bound_middle: bool = True
+    """In the output map (``ObjectFusion.objects``), a parameter that no observation
+    measured and some hold as a lower bound is at least the catalog range's middle (its
+    seen side kept where it was seen): the bound says the target is at least that
+    large, and nothing of the part never seen.  Not in the estimates that associate
+    each frame and explain its depth (``current``): there a rail guessed at 0.6 m took
+    the observations of its 0.88 m neighbour 25 cm away (f1294301d).  Scored on the map
+    runs (fortieth session, docs/map.md, *Fusion*)."""
     grow_only_sides: tuple[str, ...] = ("solar_panel",)
     """Classes whose observations seen in part are moved onto the fused parameters only
     where those are larger than the extent seen (``fit.sides.keep_seen_sides``'s
@@ -351,20 +359,22 @@ class Track:
             return tr.mean(axis=0)
         return self.estimate(cfg).T_world_obj[:3, 3]
 
-    def estimate(self, cfg: FusionConfig) -> MapObject:
-        """The fused map object from the observations so far (cached until the next one)."""
-        key = (len(self.observations), self.observations[-1].frame, id(cfg))
+    def estimate(self, cfg: FusionConfig, output: bool = False) -> MapObject:
+        """The fused map object from the observations so far (cached until the next one);
+        ``output``: as the output map gives it (``FusionConfig.bound_middle``)."""
+        key = (len(self.observations), self.observations[-1].frame, id(cfg),
+               output and cfg.bound_middle)
         if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self._estimate(cfg))
+            self._cache = (key, self._estimate(cfg, output and cfg.bound_middle))
         return self._cache[1]
 
-    def _estimate(self, cfg: FusionConfig) -> MapObject:
+    def _estimate(self, cfg: FusionConfig, middle: bool = False) -> MapObject:
         mot = self.motion(cfg)
         # parameters from all observations (the object's size does not change); a
         # moving track's pose from its recent ones carried to its last frame, the ones
         # carried farther weighted down (FusionConfig.carry_frames)
         names = list(self.observations[0].params)
-        p_mean, p_std = self._params(names, cfg)
+        p_mean, p_std = self._params(names, cfg, middle)
         fused = dict(zip(names, map(float, p_mean), strict=True))
         last = self.observations[-1].frame
         obs = [self._rebased(o, fused, cfg) for o in self.observations
@@ -400,13 +410,15 @@ class Track:
         bounds = [lower_bounds(self.class_name, o.open_sides) for o in self.observations]
         return tuple(n for n in names if all(n in b for b in bounds))
 
-    def _params(self, names: list[str], cfg: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    def _params(self, names: list[str], cfg: FusionConfig,
+                middle: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) per parameter over all observations; a parameter that some
         observations did not measure (``Observation.unmeasured``) from the others when
         there are ``cfg.min_measured`` of them (``cfg.part_min_measured`` for a part's),
         and, where some observations hold it as a lower bound
         (``Observation.open_sides``), at least ``cfg.bound_quantile`` of those bounds
-        (of those within the measured ones' spread where ``cfg.bound_trim`` applies)."""
+        (of those within the measured ones' spread where ``cfg.bound_trim`` applies);
+        with ``middle``, one that only bounds hold at least the catalog range's middle."""
         pv = np.array([[o.params[n] for n in names] for o in self.observations])
         w = np.array([o.weight for o in self.observations])
         mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
@@ -433,6 +445,10 @@ class Track:
                 mean[j], std[j] = max(m[0], least), s[0]
             else:
                 mean[j] = least
+                if middle:  # at least the middle, as uncertain as the range above the bound
+                    lo, hi = get_template(self.class_name).param_ranges[n]
+                    mean[j] = max(least, 0.5 * (lo + hi))
+                    std[j] = (hi - min(max(least, lo), hi)) / np.sqrt(12.0)
         return mean, std
 
     def _rebased(self, o: Observation, params: dict[str, float],
@@ -551,7 +567,7 @@ class ObjectFusion:
     def objects(self, min_observations: int | None = None) -> list[MapObject]:
         """The map objects seen at least ``min_observations`` times (default: the config's)."""
         n = self.cfg.min_observations if min_observations is None else min_observations
-        return [t.estimate(self.cfg) for t in self._merged() if len(t.frames) >= n]
+        return [t.estimate(self.cfg, output=True) for t in self._merged() if len(t.frames) >= n]
 
     def current(self) -> list[MapObject]:
         """Every track's estimate, seen once included (for explaining depth in this frame)."""
