@@ -325,7 +325,7 @@ class FitConfig:
     support_stereo_ring: bool = False
     """``SupportConfig.standoff_ring`` with stereo depth.  Off: stereo's depth spills past
     a rail's silhouette into the ring, and over the 31 stereo rail estimates of the map
-    runs that the ring changes (every frame of the 103 stereo runs with a handrail,
+    runs that the ring changes (every frame of the 50 stereo map runs with a handrail,
     fortieth session) S went from 5.6 % off at the median to 7.1-21.4 % (the ring's
     0.5 to 0.95 quantile), map60's rail 6 % short to 34 % long at 0.95."""
 

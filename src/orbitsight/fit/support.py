@@ -136,7 +136,7 @@ class SupportConfig:
     """The ring's reach: this quantile of its standoff points' distances from the bar's
     axis.  The ring holds a standoff's part outside the mask more sparsely than the mask
     holds the rest, and points past the feet too: over the 85 RGB-D rail estimates of the
-    map runs that the ring changes (every frame of the 103 RGB-D runs with a handrail
+    map runs that the ring changes (every frame of the 50 RGB-D map runs with a handrail
     screened, fortieth session), S off by 7.7 % at the median without the ring (35 over
     10 %), 3.4 % with its 0.95 quantile (15 over 10 %), 3.0 % with 0.9 (15), 3.2 % with
     0.8 (13), 3.6 % with 0.5 (4)."""
