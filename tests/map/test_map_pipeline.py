@@ -109,6 +109,18 @@ def test_a_target_stage_4_skips_counts_as_missed_not_as_out_of_scope(mapped, tmp
     assert "placed in ≥ 2 single frames (association alone) | 1/1 (100 %)" in text
 
 
+def test_an_obstacle_missed_just_under_its_lines_does_not_read_as_on_them(mapped):
+    # f3997101's tool: 0.697 of its surface within 2 cm, IoU 0.22, not found, was shown
+    # as "70 %" beside "no"; a missed obstacle's numbers are shown rounded down
+    rec, out = mapped
+    r = evaluate_map(rec, out)
+    row = dict(r["obstacles"][0], best_iou=0.2996, coverage=0.697, found=False)
+    hit = dict(row, id=row["id"] + 1, coverage=0.704, found=True)
+    text = format_map_report(dict(r, obstacles=[row, hit]))
+    assert f"| {row['id']} | {row['kind']} | {row['frames_seen']} | 0.29 | 69 % | no |" in text
+    assert f"| {hit['id']} | {hit['kind']} | {hit['frames_seen']} | 0.30 | 70 % | yes |" in text
+
+
 def test_eval_command_prints_and_writes_the_map_table(mapped, tmp_path, capsys):
     rec, out = mapped
     md = tmp_path / "bench.md"

@@ -414,6 +414,11 @@ def format_map_report(r: dict) -> str:
         lines += ["", "| obstacle | kind | frames seen | best box IoU | surface within 2 cm | "
                   "found |", "| --- | --- | ---: | ---: | ---: | --- |"]
         for o in r["obstacles"]:
-            lines.append(f"| {o['id']} | {o['kind']} | {o['frames_seen']} | {o['best_iou']:.2f} "
-                         f"| {100 * o['coverage']:.0f} % | {'yes' if o['found'] else 'no'} |")
+            # a miss is below both lines: shown rounded down, so that 0.697 of the surface
+            # does not read as 70 % beside "no"
+            iou, cover = o["best_iou"], 100 * o["coverage"]
+            if not o["found"]:
+                iou, cover = np.floor(100 * iou) / 100, np.floor(cover)
+            lines.append(f"| {o['id']} | {o['kind']} | {o['frames_seen']} | {iou:.2f} "
+                         f"| {cover:.0f} % | {'yes' if o['found'] else 'no'} |")
     return "\n".join(lines)
