@@ -362,10 +362,10 @@ class Track:
     def estimate(self, cfg: FusionConfig, output: bool = False) -> MapObject:
         """The fused map object from the observations so far (cached until the next one);
         ``output``: as the output map gives it (``FusionConfig.bound_middle``)."""
-        key = (len(self.observations), self.observations[-1].frame, id(cfg),
-               output and cfg.bound_middle)
+        middle = output and cfg.bound_middle
+        key = (len(self.observations), self.observations[-1].frame, id(cfg), middle)
         if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self._estimate(cfg, output and cfg.bound_middle))
+            self._cache = (key, self._estimate(cfg, middle))
         return self._cache[1]
 
     def _estimate(self, cfg: FusionConfig, middle: bool = False) -> MapObject:
