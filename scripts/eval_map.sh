@@ -274,11 +274,17 @@
 #   f4097202  seed 97202, 60 frames
 #   f4097203  seed 97203, 60 frames, one moving object
 # SET=fresh41: three more, fixed in the fortieth session, after fresh40's run and
-# before any of these was generated, to be run once on a later final code (blocks
-# map-f4197NNN); develop nothing on them:
+# before any of these was generated, run once at the start of the forty-first session on
+# the fortieth's final code cab9f32 (blocks map-f4197NNN; development data since):
 #   f4197301  seed 97301, 60 frames, one moving object
 #   f4197302  seed 97302, 60 frames
 #   f4197303  seed 97303, 60 frames, one moving object
+# SET=fresh42: three more, fixed in the forty-first session, after fresh41's run and
+# before any of these was generated, to be run once on a later final code (blocks
+# map-f4297NNN); develop nothing on them:
+#   f4297401  seed 97401, 60 frames, one moving object
+#   f4297402  seed 97402, 60 frames
+#   f4297403  seed 97403, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -370,10 +376,12 @@ elif [ "$SET" = fresh40 ]; then
   RUNS=$'f4097201 97201 60 1\nf4097202 97202 60 0\nf4097203 97203 60 1'
 elif [ "$SET" = fresh41 ]; then
   RUNS=$'f4197301 97301 60 1\nf4197302 97302 60 0\nf4197303 97303 60 1'
+elif [ "$SET" = fresh42 ]; then
+  RUNS=$'f4297401 97401 60 1\nf4297402 97402 60 0\nf4297403 97403 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40 or fresh41, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41 or fresh42, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
