@@ -57,11 +57,13 @@ from orbitsight.structures import ObjectEstimate
 
 
 def _estimates(frame: dict) -> list[ObjectEstimate]:
+    """The frame's estimates, then its skipped detections' shells, as the map gets them."""
+    shells = [s["shell"] for s in frame.get("skipped", ()) if "shell" in s]
     return [ObjectEstimate(o["class"], 0, o["score"], o["params"], np.asarray(o["T_cam_obj"]),
                            np.asarray(o["T_world_obj"]), o["detection"],
-                           extra={k: o[k] for k in ("open_sides", "unmeasured", "guessed_sides")
-                                  if k in o})
-            for o in frame["objects"]]
+                           extra={k: o[k] for k in ("open_sides", "unmeasured", "guessed_sides",
+                                                    "undecided") if k in o})
+            for o in [*frame["objects"], *shells]]
 
 
 def replay(out: Path, cfg: FusionConfig | None = None) -> tuple[ObjectFusion, dict]:

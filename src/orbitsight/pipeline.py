@@ -66,7 +66,9 @@ class FrameResult:
     """COCO results entries, final (refined) masks."""
     objects: list[ObjectEstimate]
     skipped: list[dict]
-    """{"detection": i, "reason": str} for detections without a 3-D estimate."""
+    """{"detection": i, "reason": str} for detections without a 3-D estimate, with
+    "shell" (an ``objects`` entry) where the fit placed the target's shape but not its
+    frame (``Skip.shell``)."""
     timing_ms: dict[str, float]
     points: dict[int, np.ndarray]
     """Detection index -> (N, 3) float32 refined points, left camera frame."""
@@ -85,6 +87,9 @@ class FrameResult:
     cut_masks: list[np.ndarray] = field(default_factory=list)
     """(H, W) bool mask of every detection after the min-cut, before the restore inside
     the fitted model (the detector's where the cut kept nothing or did not run)."""
+    shells: list[ObjectEstimate] = field(default_factory=list)
+    """The skipped detections' shells (``Skip.shell``): placements with a turn of the
+    frame undecided, which only the map fuses."""
 
 
 def process_frame(rec: Recording, frame: int, detector: Detector,
@@ -105,6 +110,7 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
     T_world_cam = rec.T_world_cam(frame)
     fit_cfg = cfg.fit.for_depth(depth.source)
     results, objects, skipped, points, per_det, masks, cut_masks = [], [], [], {}, [], [], []
+    shells: list[ObjectEstimate] = []
     for i, det in enumerate(dets):
         ta = t_start = time.perf_counter()
         t_refined = t_start
@@ -150,12 +156,15 @@ def process_frame(rec: Recording, frame: int, detector: Detector,
         cut_masks.append(np.asarray(cut_mask, bool))
         if isinstance(outcome, Skip):
             skipped.append({"detection": i, "reason": outcome.reason})
+            if outcome.shell is not None:
+                skipped[-1]["shell"] = object_record(outcome.shell)
+                shells.append(outcome.shell)
         else:
             objects.append(outcome)
     return FrameResult(frame, results, objects, skipped, timing, points, per_det, depth, masks,
                        [float(d.score) for d in dets],
                        [np.asarray(d.mask, bool) for d in dets], [d.class_name for d in dets],
-                       cut_masks)
+                       cut_masks, shells)
 
 
 def update_map(builder: MapBuilder, rec: Recording, res: FrameResult) -> dict[str, float]:
@@ -167,7 +176,8 @@ def update_map(builder: MapBuilder, rec: Recording, res: FrameResult) -> dict[st
     (dilated for stereo's mixed pixels) it lost an obstacle beside a target and found
     two phantoms more over 70 runs (docs/map.md, *Obstacles*)."""
     return builder.update(res.frame, rec.T_world_cam(res.frame), res.depth, res.cut_masks,
-                          res.scores, res.objects, res.detector_masks, res.classes)
+                          res.scores, res.objects, res.detector_masks, res.classes,
+                          res.shells)
 
 
 def run_recording(recording: str | Path, out_dir: str | Path, detector: Detector,

@@ -220,15 +220,62 @@ def test_a_seen_corner_closes_an_open_side_where_it_is_not_where_the_outline_end
     assert abs(placed.params["L"] - L) < 1e-6, placed.params
 
 
-def test_no_keypoint_seen_is_a_stated_skip():
-    fr = S.render("solar_panel", PARAMS, _pose())
+def _fit_without_keypoints(params=PARAMS, cfg: FitConfig | None = None):
+    fr = S.render("solar_panel", params, _pose())
     det = S.detection(fr, np.random.default_rng(0), kp_sigma=0.0, mask_mode="clean")
     det = Detection(det.category_id, det.class_name, 1.0, det.mask, np.zeros((6, 3)))
     depth = S.depth_frame(fr.depth_left)
     lifted = lift_keypoints(det, depth)
-    est = fit_object(det, lifted, refine_mask(det, depth, lifted), EYE, depth=depth,
-                     K=S.RIG.K_left, dist=S.RIG.dist_left, image=fr.left_rgb)
-    assert isinstance(est, Skip) and "does not tell the hinge side" in est.reason
+    return fit_object(det, lifted, refine_mask(det, depth, lifted), EYE, cfg or FitConfig(),
+                      depth=depth, K=S.RIG.K_left, dist=S.RIG.dist_left, image=fr.left_rgb)
+
+
+def test_no_keypoint_seen_is_a_stated_skip_with_the_plates_shell():
+    """Seen whole with no keypoint, a 1.2 x 0.7 m panel's outline tells which side is its
+    length (1.2 m is over the catalog's widest, 1.0) but not where its hinge is: a skip,
+    with the placement as a shell whose hinge side is named a guess.  Its frame is right
+    up to the half turn about z, its centre and sizes as measured."""
+    est = _fit_without_keypoints()
+    assert isinstance(est, Skip) and "does not tell the hinge side" in est.reason, est
+    shell = est.shell
+    assert shell is not None and shell.extra["undecided"] == "hinge side", est
+    T = _pose()
+    turned = shell.T_cam_obj[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+    rot = min(S.rotation_error_deg("solar_panel", R, T[:3, :3])
+              for R in (shell.T_cam_obj[:3, :3], turned))
+    assert rot < 1.0, rot
+    assert np.linalg.norm(shell.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01, shell.T_cam_obj[:3, 3]
+    assert abs(shell.params["L"] - 1.2) < 0.02 and abs(shell.params["W"] - 0.7) < 0.02, \
+        shell.params
+    # without the shell, the old skip
+    off = FitConfig(plate=replace(FitConfig().plate, shell_without_keypoints=False))
+    est = _fit_without_keypoints(cfg=off)
+    assert isinstance(est, Skip) and est.shell is None, est
+    assert est.reason.endswith("no keypoint seen: its outline does not tell the hinge side")
+
+
+def test_no_keypoint_seen_and_sizes_either_way_can_give_a_shell_with_the_axis_undecided():
+    """A 0.8 x 0.7 m panel fits the catalog's sizes with its length along either side:
+    with no keypoint its shell puts the length along the longer side seen and names the
+    quarter turns undecided too (``shell_either_axis``, off by default: then no shell)."""
+    params = {"L": 0.8, "W": 0.7, "T": 0.03}
+    on = FitConfig(plate=replace(FitConfig().plate, shell_either_axis=True))
+    est = _fit_without_keypoints(params, cfg=on)
+    assert isinstance(est, Skip) and "nor its sizes which side is its length" in est.reason
+    shell = est.shell
+    assert shell is not None and shell.extra["undecided"] == "length axis and hinge side"
+    T = _pose()
+    Rq = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    turns = [np.linalg.matrix_power(Rq, k) for k in range(4)]
+    rot = min(S.rotation_error_deg("solar_panel", shell.T_cam_obj[:3, :3] @ M, T[:3, :3])
+              for M in turns)
+    assert rot < 1.0, rot
+    assert np.linalg.norm(shell.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01, shell.T_cam_obj[:3, 3]
+    assert abs(shell.params["L"] - 0.8) < 0.02 and abs(shell.params["W"] - 0.7) < 0.02, \
+        shell.params
+    est = _fit_without_keypoints(params)  # the default: no shell
+    assert isinstance(est, Skip) and est.shell is None, est
+    assert "nor its sizes which side is its length" in est.reason, est.reason
 
 
 def test_a_panel_seen_edge_on_is_skipped():

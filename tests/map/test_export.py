@@ -360,3 +360,44 @@ def test_bounded_or_unmeasured_parameters_are_written_validated_and_read_back(
         validate_scene(bad)
     paths = write_scene(SceneMap(3, [obj], []), tmp_path / "run")
     assert getattr(read_scene(paths["scene.json"]).objects[0], field) == names
+
+
+def test_an_undecided_object_is_exported_as_its_lod0_shell_with_its_keypoints_named(tmp_path):
+    """A solar panel whose hinge side no frame decided (``MapObject.undecided``): every
+    export gives its lod-0 plate at any lod asked for (the hinge would be on a guessed
+    side), scene.json names the keypoints the half turn moves (all six: the corners swap
+    places, the hinges go to the other end) and the turn, validates and reads back; the
+    MoveIt scene has no subframes for it; the conservative distance query pads the
+    plate by the hinge's reach."""
+    from dataclasses import replace
+
+    from orbitsight.map.moveit import object_collision
+    from orbitsight.map.query import MapQuery
+
+    obj = replace(map_object(1, "solar_panel", pose()), undecided="hinge side")
+    decided = map_object(2, "solar_panel", pose(t=(3.0, 0.0, 0.0)))
+    scene = SceneMap(3, [obj, decided], [])
+    data = validate_scene(scene_dict(scene, lod=2))
+    a, b = data["objects"]
+    assert a["undecided"] == "hinge side" and a["lod"] == 0 and b["lod"] == 2
+    assert "undecided" not in b
+    assert all(kp["decided"] is False for kp in a["keypoints"].values())
+    assert all("decided" not in kp for kp in b["keypoints"].values())
+    from orbitsight.map.types import UNDECIDED_TURNS
+
+    enum = load_schema()["$defs"]["object"]["properties"]["undecided"]["enum"]
+    assert sorted(enum) == sorted(UNDECIDED_TURNS)
+    bad = json.loads(json.dumps(data))
+    bad["objects"][0]["undecided"] = "roll"
+    with pytest.raises(SceneValidationError):
+        validate_scene(bad)
+    paths = write_scene(scene, tmp_path / "run", lod=2)
+    assert read_scene(paths["scene.json"]).objects[0].undecided == "hinge side"
+    glb = trimesh.load(paths["scene.glb"], force="scene")
+    shell = object_model(obj, 0).mesh().bounds
+    assert np.allclose(glb.geometry["solar_panel_1"].bounds, shell, atol=TOL["bounds"])
+    assert len(object_collision(obj, 2).shapes) == 1 and not object_collision(obj, 2).subframes
+    assert object_collision(decided, 2).subframes
+    far = np.array([[-obj.params["L"] / 2 - 0.05, 0.0, 0.0]])  # 5 cm past the plate's -x end
+    d = MapQuery(SceneMap(3, [obj], []), lod=2, conservative=True).distance(far)[0]
+    assert d < 0.05 - 0.03, d  # the hinge's 4 cm reach taken off, whichever side it is on

@@ -3,6 +3,8 @@ moving objects, the min-observations rule."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import synthetic as S
@@ -426,3 +428,106 @@ def test_a_size_only_bounds_hold_is_at_least_the_catalogs_middle_in_the_output_m
     assert o.param_std["L"] == pytest.approx((1.6 - bound) / np.sqrt(12.0))
     (plain,) = fused(FusionConfig(bound_middle=False)).objects()
     assert plain.params["L"] == pytest.approx(bound)
+
+
+def _shell(T: np.ndarray, turned: bool, **extra):
+    """A solar panel's shell (``Skip.shell``): placed with its hinge side a guess, on the
+    wrong side where ``turned``."""
+    T = np.array(T, float, copy=True)
+    if turned:
+        T[:3, :3] = T[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+    e = S.estimate("solar_panel", T)
+    e.extra.update(undecided="hinge side", **extra)
+    return e
+
+
+def test_a_shell_is_turned_to_agree_with_the_decided_observations():
+    """Placements with the hinge side guessed, half of them on the wrong side, join the
+    track of a panel that three frames placed with its keypoints: the fused frame is the
+    decided one, and the map object is decided."""
+    rng = np.random.default_rng(5)
+    T = S.pose([0.3, -0.2, 2.0], [0.3, -0.5, 0.8])
+    fusion = ObjectFusion(FusionConfig())
+    for f in range(12):
+        T_f = _noisy(rng, T, 0.005, 1.0)
+        e = S.estimate("solar_panel", T_f) if f % 4 == 0 else _shell(T_f, turned=f % 2 == 1)
+        fusion.update(f, [e])
+    (obj,) = fusion.objects()
+    syms = get_template("solar_panel").symmetries
+    assert rotation_error_deg(obj.T_world_obj[:3, :3], T[:3, :3], syms) < 2.0
+    assert np.linalg.norm(obj.T_world_obj[:3, 3] - T[:3, 3]) < 0.01
+    assert obj.undecided == "" and obj.observations == 12
+
+
+def test_a_map_object_only_shells_made_keeps_its_turn_undecided():
+    """With no decided observation the shells agree with the best-weighted of them: one
+    consistent frame (not an average of the two sides, 90 degrees off), named undecided;
+    an open side's name follows the turn, so the seen side stays where it was seen."""
+    rng = np.random.default_rng(6)
+    T = S.pose([0.0, 0.4, 1.8], [-0.2, 0.1, 0.4])
+    fusion = ObjectFusion(FusionConfig())
+    for f in range(10):
+        T_f = _noisy(rng, T, 0.004, 1.0)
+        # the panel's +x end out of view: its length 0.9 seen is a lower bound
+        e = _shell(T_f, turned=f % 2 == 0, open_sides=["-x" if f % 2 == 0 else "+x"],
+                   unmeasured=["L"])
+        e.params["L"] = 0.9
+        fusion.update(f, [e])
+    (obj,) = fusion.objects()
+    assert obj.undecided == "hinge side"
+    syms = get_template("solar_panel").symmetries
+    Z = np.diag([-1.0, -1.0, 1.0])
+    err = min(rotation_error_deg(obj.T_world_obj[:3, :3] @ M, T[:3, :3], syms)
+              for M in (np.eye(3), Z))
+    assert err < 2.0, err
+    # the length only bounds hold is at least the catalog's middle (bound_middle), and
+    # the panel grows away from its -x end, which every frame saw at -0.45 m
+    assert obj.lower_bounds == ("L",) and obj.params["L"] > 0.9
+    seen_end = T[:3, 3] - 0.45 * T[:3, 0]
+    centre = seen_end + 0.5 * obj.params["L"] * T[:3, 0]
+    assert np.linalg.norm(obj.T_world_obj[:3, 3] - centre) < 0.01, obj.T_world_obj[:3, 3]
+
+
+def test_observation_turned_renames_the_sides_it_reverses():
+    e = _shell(np.eye(4), turned=False, open_sides=["+x", "-y"], guessed_sides=["-x"])
+    o = ObjectFusion(FusionConfig())._observation(0, e)
+    half = np.diag([-1.0, -1.0, 1.0])
+    t = o.turned(half, "solar_panel")
+    assert t.open_sides == frozenset({"-x", "+y"}) and t.guessed_sides == frozenset({"+x"})
+    assert np.allclose(t.T_world_obj[:3, :3], half) and t.params == o.params
+    assert t.turned(half, "solar_panel").open_sides == o.open_sides
+    # a quarter turn about z: the new x lies along the old y, so L and W swap, and the
+    # old +x side is the new -y
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    o = replace(o, params={"L": 1.2, "W": 0.7, "T": 0.03}, unmeasured=frozenset({"L"}))
+    q = o.turned(quarter, "solar_panel")
+    assert q.params == {"L": 0.7, "W": 1.2, "T": 0.03} and q.unmeasured == frozenset({"W"})
+    assert q.open_sides == frozenset({"-y", "-x"}) and q.guessed_sides == frozenset({"+y"})
+
+
+def test_shells_with_the_length_axis_undecided_are_turned_and_their_sizes_swapped():
+    """A 1.2 x 0.7 m panel placed with its keypoints in a few frames and, in the others,
+    as shells that left both its length's axis and its hinge side a guess (each a
+    quarter or half turn off, its L and W named along its own frame): the map has the
+    decided frame and L 1.2, W 0.7."""
+    rng = np.random.default_rng(7)
+    T = S.pose([0.1, 0.3, 1.9], [0.4, 0.2, -0.6])
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    params = {"L": 1.2, "W": 0.7, "T": 0.03}
+    fusion = ObjectFusion(FusionConfig())
+    for f in range(12):
+        T_f = _noisy(rng, T, 0.004, 1.0)
+        if f % 4 == 0:
+            fusion.update(f, [S.estimate("solar_panel", T_f, dict(params))])
+            continue
+        k = f % 4
+        T_f[:3, :3] = T_f[:3, :3] @ np.linalg.matrix_power(quarter, k)
+        p = dict(params) if k % 2 == 0 else {"L": params["W"], "W": params["L"], "T": 0.03}
+        e = S.estimate("solar_panel", T_f, p)
+        e.extra["undecided"] = "length axis and hinge side"
+        fusion.update(f, [e])
+    (obj,) = fusion.objects()
+    syms = get_template("solar_panel").symmetries
+    assert rotation_error_deg(obj.T_world_obj[:3, :3], T[:3, :3], syms) < 2.0
+    assert abs(obj.params["L"] - 1.2) < 1e-6 and abs(obj.params["W"] - 0.7) < 1e-6, obj.params
+    assert obj.undecided == ""

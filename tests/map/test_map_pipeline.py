@@ -109,6 +109,32 @@ def test_a_target_stage_4_skips_counts_as_missed_not_as_out_of_scope(mapped, tmp
     assert "placed in ≥ 2 single frames (association alone) | 1/1 (100 %)" in text
 
 
+def test_a_map_object_of_a_target_no_frame_placed_is_one_to_one_and_no_false_object(
+        mapped, tmp_path):
+    """A map object that only shells made (``Skip.shell``) stands for a workspace target
+    with no single-frame estimate: it counts one-to-one over the workspace and is no
+    map object without a target (it was, when the objects were matched to the targets
+    placed in two frames only)."""
+    import shutil
+
+    rec, out = mapped
+    res = tmp_path / "res"
+    shutil.copytree(out, res)
+    frames = read_frames_jsonl(res / "frames.jsonl")
+    r = evaluate_map(rec, res)
+    assert r["workspace_one_to_one"] == r["workspace_targets"] == 2
+    tank = next(t for t in r["targets"] if t["class"] == "fuel_tank")["map_id"]
+    # the tank's estimates are gone from frames.jsonl; its map object stays
+    for f in frames:
+        f["objects"] = [o for o in f["objects"] if o["class"] != "fuel_tank"]
+    (res / "frames.jsonl").write_text("".join(json.dumps(f) + "\n" for f in frames))
+    r = evaluate_map(rec, res)
+    assert [t["class"] for t in r["targets"]] == ["handrail"]
+    assert r["workspace_one_to_one"] == 2 and r["one_to_one"] == 1
+    assert r["false_objects"] == 0, r["false_objects"]
+    assert any(o["id"] == tank for o in json.loads((res / "scene.json").read_text())["objects"])
+
+
 def test_an_obstacle_missed_just_under_its_lines_does_not_read_as_on_them(mapped):
     # f3997101's tool: 0.697 of its surface within 2 cm, IoU 0.22, not found, was shown
     # as "70 %" beside "no"; a missed obstacle's numbers are shown rounded down
@@ -260,7 +286,8 @@ def test_fusion_replay_of_frames_jsonl_gives_the_runs_map_objects(mapped, tmp_pa
     want = sorted((o["class"], o["observations"], *np.round(np.asarray(o["T_world_obj"])[:3, 3], 4))
                   for o in scene["objects"])
     assert got == want and len(got) >= 1
-    n = sum(len(f["objects"]) for f in read_frames_jsonl(out / "frames.jsonl"))
+    n = sum(len(f["objects"]) + sum("shell" in s for s in f["skipped"])
+            for f in read_frames_jsonl(out / "frames.jsonl"))
     assert len(parts["tracks"]) == len(parts["objects"]) == n
 
     assert replay.main([str(out)]) == 0
@@ -418,3 +445,29 @@ def test_target_misses_names_each_target_not_mapped_one_to_one_and_why(mapped, t
     assert f"- {gone['class']}, duplicated: 1" in text
     assert script.main([str(tmp_path / "nowhere")]) == 1
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_fusion_replay_fuses_the_shells_of_skipped_detections(tmp_path):
+    """A skipped detection's shell (``Skip.shell``: a solar panel seen with no keypoint,
+    its hinge side a guess) is written in its ``skipped`` entry of frames.jsonl and fused
+    by the map; the replay reads it there too, and its map object keeps the turn
+    undecided."""
+    from orbitsight.io.results import object_record
+    from orbitsight.structures import ObjectEstimate
+
+    replay = _script("fusion_replay")
+    T = np.eye(4)
+    T[:3, 3] = (0.2, 0.0, 2.0)
+    lines = []
+    for f in range(3):
+        shell = ObjectEstimate("solar_panel", 2, 0.9, {"L": 1.2, "W": 0.7, "T": 0.03}, T, T, 0,
+                               extra={"undecided": "hinge side"})
+        lines.append({"frame": f, "time": 0.1 * f, "objects": [],
+                      "skipped": [{"detection": 0, "reason": "no keypoint seen",
+                                   "shell": object_record(shell)}], "timing_ms": {}})
+    (tmp_path / "frames.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    assert lines[0]["skipped"][0]["shell"]["undecided"] == "hinge side"
+    fusion, parts = replay.replay(tmp_path)
+    (obj,) = fusion.objects()
+    assert obj.undecided == "hinge side" and obj.observations == 3
+    assert np.allclose(obj.T_world_obj, T) and parts["tracks"] == [0, 0, 0]

@@ -377,6 +377,11 @@ class Skip:
     """Human-readable reason, e.g. 'too few keypoints with depth (2 < 3)'."""
     detection_index: int | None = None
     """Index of the detection in the frame's detections, if the caller gave one."""
+    shell: ObjectEstimate | None = None
+    """Where the fit placed the target's shape but not its frame: the placement with the
+    turn it could not decide (``extra['undecided']``, e.g. a solar panel's hinge side
+    with no keypoint seen, ``fit.plate``).  No estimate (the target's keypoints and its
+    lod-1 parts may be on the other side), but the map fuses it (``map.fusion``)."""
 
 
 def fit_object(
@@ -544,9 +549,16 @@ def _plate(tpl, det, lifted, refined, pts, view, image, T_world_cam, cfg: FitCon
     best = _measured(tpl, T, params, pts, cfg)
     if best.median_abs_sdf_m > cfg.max_median_m:
         return Skip(f"{few}, and the outline fit {_off_cloud(best, cfg)}", index)
-    return _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
-                     rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
-                     unmeasured=unmeasured, face=placed.face)
+    est = _estimate(tpl, det, best, T_world_cam, index, n, False, outline=True,
+                    rays_used=int(seen.sum()), open_sides=list(placed.open_sides),
+                    unmeasured=unmeasured, face=placed.face)
+    if placed.undecided:
+        est.extra["undecided"] = placed.undecided
+        nor = ", nor its sizes which side is its length" if "axis" in placed.undecided else ""
+        return Skip(f"{few}, and the outline fit: no keypoint seen: its outline does not "
+                    f"tell the hinge side{nor} (placed as its shell for the map)", index,
+                    shell=est)
+    return est
 
 
 def _thickness(tpl, T: np.ndarray, params: dict[str, float], toward: np.ndarray,

@@ -98,6 +98,17 @@ class PlateConfig:
     """... at most this: its back (between the two, and on a grey image, no cue)."""
     min_colour: float = 12.0
     """A face whose median blue and red are both darker than this gives no cue."""
+    shell_without_keypoints: bool = True
+    """A plate seen with no keypoint is still placed where its outline tells which side
+    is its length (only one of the two axes fits the catalog's sizes): the hinge side is
+    then a guess, named in ``Placement.undecided``, and the placement is no estimate but
+    the plate's shell for the map (``fit.object``: ``Skip.shell``)."""
+    shell_either_axis: bool = False
+    """... and where either of its outline's axes fits the catalog's sizes as its length,
+    with the length along the longer side seen and the quarter turns a guess too.  Off:
+    over the 21 map runs with such panels it mapped 4 more targets, but up to 0.49 m off,
+    and its shells, seen mostly in part, joined the tracks of panels placed in other
+    frames and moved them (f1394403's panel 5 fused 71 -> 494 mm: docs/fitting.md §9)."""
     hinge_reach: bool = True
     """Put the -x side where the hinge's silhouette, seen from the camera, puts it
     (``without_hinge_reach``), not 4 cm in from the outline whatever the view."""
@@ -180,6 +191,11 @@ class Placement(NamedTuple):
     unmeasured: tuple[str, ...]
     face: str
     """'cell' or 'back': the face the placement turns to the camera."""
+    undecided: str = ""
+    """Where no keypoint was seen (``PlateConfig.shell_without_keypoints``): 'hinge side'
+    when the sizes told the length's axis (the half turn about the template's z is a
+    guess), 'length axis and hinge side' when they did not (the quarter turns too: the
+    length is put along the longer side seen)."""
 
 
 def fit_plane(points: np.ndarray, inlier_m: float,
@@ -362,7 +378,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     rng = tpl.param_ranges
     slope, rest, over = _template_layout(class_name)
     seen = np.all(np.isfinite(kp_plane), axis=1)
-    if not seen.any():
+    if not seen.any() and not cfg.shell_without_keypoints:
         return "no keypoint seen: its outline does not tell the hinge side"
     rel = kp_plane[seen] - outline.origin
     scored = []
@@ -394,13 +410,31 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
                     if v > hi * (1 + cfg.size_tolerance) or (
                             both and v < lo * (1 - cfg.size_tolerance)):
                         cost = float("inf")
-                scored.append((cost, x, y, z, sides, shut))
+                scored.append((cost, x, y, z, sides, shut, jx))
     scored.sort(key=lambda e: e[0])
-    cost, x, y, z, sides, shut = scored[0]
-    if not np.isfinite(cost):
+    cost, x, y, z, sides, shut, _ = scored[0]
+    undecided = ""
+    if not seen.any():
+        # the sizes alone may tell which axis is the length; the hinge's side stays a
+        # guess (the half turn about z), so the placement is a shell, not an estimate
+        if not np.isfinite(cost):
+            return "no keypoint seen, and its sides do not fit the catalog's sizes"
+        undecided = "hinge side"
+        if len({e[6] for e in scored if np.isfinite(e[0])}) != 1:
+            if not cfg.shell_either_axis:
+                return ("no keypoint seen: its outline does not tell the hinge side, nor "
+                        "its sizes which side is its length")
+            # either axis fits the sizes: the length along the longer side seen, the
+            # quarter turns undecided too
+            undecided = "length axis and hinge side"
+            longer = int(np.argmax(outline.hi - outline.lo))
+            cost, x, y, z, sides, shut, _ = min(
+                (e for e in scored if np.isfinite(e[0])),
+                key=lambda e: (e[6] != longer, e[0]))
+    elif not np.isfinite(cost):
         return ("its keypoints' rays meet the plane off every corner of the outline, or "
                 "its sides do not fit the catalog's sizes")
-    if scored[1][0] - cost < cfg.decisive_m:
+    elif scored[1][0] - cost < cfg.decisive_m:
         return "its keypoints and the face seen do not decide the hinge side"
     params = tpl.default_params()
     for j, name in enumerate(_SIZES):
@@ -425,7 +459,7 @@ def place_plate(class_name: str, outline: Outline, kp_plane: np.ndarray, face: s
     open_sides = tuple(SIDE_NAMES[j][k] for j in range(2) for k in range(2) if not shut[j, k])
     unmeasured = tuple(n for n in _SIZES if n in lower_bounds(class_name, open_sides))
     return Placement(np.stack([x, y, z], axis=1), t, params, open_sides, unmeasured,
-                     "cell" if z @ outline.normal > 0 else "back")
+                     "cell" if z @ outline.normal > 0 else "back", undecided)
 
 
 def measure_thickness(class_name: str, R: np.ndarray, t: np.ndarray, params: dict[str, float],

@@ -48,3 +48,32 @@ def keep_seen_sides(class_name: str, T_obj: np.ndarray, params: dict[str, float]
         if lo != hi and not (grow_only and change < 0):
             T[:3, 3] += T[:3, j] * (1.0 if hi else -1.0) * 0.5 * change
     return T
+
+
+def turned_axes(turn: np.ndarray) -> dict[str, tuple[str, float]]:
+    """For a frame T turned to T @ ``turn`` ((3, 3), an axis permutation with signs):
+    each new axis letter -> (the old axis it lies along, +1 or -1)."""
+    out = {}
+    for i, axis in enumerate("xyz"):
+        j = int(np.argmax(np.abs(turn[:, i])))
+        out[axis] = ("xyz"[j], float(np.sign(turn[j, i])))
+    return out
+
+
+def turn_sides(turn: np.ndarray, sides) -> frozenset[str]:
+    """The names ('-x', '+y', ...) of ``sides`` of a frame T in the frame T @ ``turn``."""
+    new_of = {old: (new, sign) for new, (old, sign) in turned_axes(turn).items()}
+    out = set()
+    for side in sides:
+        new, sign = new_of[side[1]]
+        out.add((side[0] if sign > 0 else {"+": "-", "-": "+"}[side[0]]) + new)
+    return frozenset(out)
+
+
+def turn_param_names(class_name: str, turn: np.ndarray) -> dict[str, str]:
+    """The parameters of ``class_name`` measured along an axis (``SIDE_PARAMS``), each to
+    the one measured along the axis ``turn`` carries it to (a solar panel's quarter turn
+    about z: L to W and W to L); the others are left out."""
+    params = SIDE_PARAMS.get(class_name, {})
+    return {params[old]: params[new] for new, (old, _) in turned_axes(turn).items()
+            if new in params and old in params}

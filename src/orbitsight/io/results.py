@@ -56,6 +56,8 @@ def object_record(est: ObjectEstimate) -> dict:
         rec["unmeasured"] = list(est.extra["unmeasured"])
     if est.extra.get("guessed_sides"):  # the faces a guessed size did not see (fit.object)
         rec["guessed_sides"] = list(est.extra["guessed_sides"])
+    if est.extra.get("undecided"):  # a shell: the turn named is a guess (fit.plate)
+        rec["undecided"] = est.extra["undecided"]
     return rec
 
 

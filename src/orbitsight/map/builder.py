@@ -72,7 +72,8 @@ class MapBuilder:
                target_masks: list[np.ndarray], target_scores: list[float],
                estimates: list[ObjectEstimate],
                detector_masks: list[np.ndarray] | None = None,
-               classes: list[str] | None = None) -> dict[str, float]:
+               classes: list[str] | None = None,
+               shells: list[ObjectEstimate] = ()) -> dict[str, float]:
         """Add one frame; returns its cost in ms: 'fusion' (association, filtering and
         every track's fused estimate), 'obstacles', 'voxel'.
 
@@ -81,10 +82,12 @@ class MapBuilder:
         detector_masks: the detections' masks before the min-cut, when known
         (``ObstacleConfig.own_cut_parts``, for the detections without an estimate);
         classes: the detections' classes, when known (``ObstacleConfig.fringe_plane_m``,
-        ``fringe_line_m``)."""
+        ``fringe_line_m``); shells: placements of skipped detections with a turn of the
+        frame undecided (``Skip.shell``), which join the fusion only: the frame's
+        residual layer treats their detections as skipped."""
         timing = {"fusion": 0.0, "obstacles": 0.0, "voxel": 0.0}
         t0 = time.perf_counter()
-        seen = set(self.fusion.update(frame, estimates))
+        seen = set(self.fusion.update(frame, [*estimates, *shells]))
         # every track's fused estimate (the filter's work, so fusion's time)
         known = self.fusion.current() if self.cfg.find_obstacles else []
         t1 = time.perf_counter()

@@ -309,7 +309,8 @@ def evaluate_map(recording: str | Path, results: str | Path,
     mappable, workspace = x.mappable, x.workspace
     objects = scene["objects"]
     m = _match_targets(objects, mappable, gt_frames, cls_of)
-    n_one_ws = int(_match_targets(objects, workspace, gt_frames, cls_of)["one"].sum())
+    m_ws = _match_targets(objects, workspace, gt_frames, cls_of)
+    n_one_ws = int(m_ws["one"].sum())
     fused = []
     for i, j in m["pairs"]:
         o, tid = objects[j], mappable[i]
@@ -321,7 +322,9 @@ def evaluate_map(recording: str | Path, results: str | Path,
                       "single_trans_m": _median(per_target[tid], "trans_m"),
                       "single_param_pct": _median(per_target[tid], "param_pct"),
                       "single_rot_deg": _median(per_target[tid], "rot_deg")})
-    matched_objects = {j for _, j in m["pairs"]}
+    # a map object stands for a true target when it is assigned to one in the workspace:
+    # one only shells made (``Skip.shell``) stands for a target no frame gave an estimate
+    matched_objects = {j for _, j in m_ws["pairs"]}
     # Each map object against its own target's single-frame median: the recording-wide
     # medians weight a target by how often stage 4 placed it, the fused ones once each.
     per_target = {k: _median([{"v": 1.0 - t[k] / t[f"single_{k}"]} for t in fused

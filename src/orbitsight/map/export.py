@@ -44,6 +44,7 @@ from orbitsight.map.lod import (
     obstacle_box,
     obstacle_label,
     obstacle_mesh_world,
+    shown_lod,
     world_keypoints,
 )
 from orbitsight.map.moveit import planning_scene_yaml, scene_objects, scene_text
@@ -95,6 +96,7 @@ def _pose(T: np.ndarray) -> list:
 def object_dict(obj: MapObject, lod: int = 2) -> dict:
     """One ``objects`` entry of scene.json (formats.md fields first, then extras)."""
     T = object_pose(obj)
+    lod = shown_lod(obj, lod)
     model = object_model(obj, lod)
     keypoints = {}
     for kp in world_keypoints(obj):
@@ -102,6 +104,8 @@ def object_dict(obj: MapObject, lod: int = 2) -> dict:
                  "function": kp.function}
         if kp.approach_world is not None:
             entry["approach"] = _arr(kp.approach_world, f"object {obj.id} approach")
+        if not kp.decided:  # the object's undecided turn may put it elsewhere
+            entry["decided"] = False
         keypoints[kp.name] = entry
     return {
         "id": int(obj.id),
@@ -120,6 +124,7 @@ def object_dict(obj: MapObject, lod: int = 2) -> dict:
         "moving": bool(obj.moving),
         "lower_bounds": list(obj.lower_bounds),
         "unmeasured": list(obj.unmeasured),
+        **({"undecided": obj.undecided} if obj.undecided else {}),
     }
 
 
@@ -242,7 +247,7 @@ def scene_trimesh(scene: SceneMap, lod: int = 2) -> trimesh.Scene:
     _check_ids(scene)
     out = trimesh.Scene()
     for obj in scene.objects:
-        model = object_model(obj, lod)
+        model = object_model(obj, shown_lod(obj, lod))
         mesh = model.mesh().copy()
         mesh.visual = _material(obj.class_name, class_colour(model.template.category_id))
         label = object_label(obj)
@@ -308,7 +313,7 @@ def _read_object(o: dict) -> MapObject:
         first_frame=int(o.get("first_frame", -1)), last_frame=int(o.get("last_frame", -1)),
         moving=bool(o.get("moving", False)),
         lower_bounds=tuple(o.get("lower_bounds", ())),
-        unmeasured=tuple(o.get("unmeasured", ())))
+        unmeasured=tuple(o.get("unmeasured", ())), undecided=str(o.get("undecided", "")))
 
 
 def _read_obstacle(o: dict) -> MapObstacle:

@@ -17,7 +17,11 @@ was seen before the translations are averaged.  A track whose positions follow a
 line in time by more than the noise is *moving*: it is then predicted with a
 constant velocity for association and reported from its recent observations, never
 duplicated.  Tracks seen fewer than ``min_observations`` times do not enter the
-output map.
+output map.  A placement whose frame is known only up to a turn (a shell,
+``fit.object.Skip.shell``: a solar panel seen with no keypoint, its hinge side a guess)
+is turned to agree with the track's decided observations before the rotations are
+averaged; a map object that only such placements made keeps the turn undecided
+(``MapObject.undecided``).
 """
 
 from __future__ import annotations
@@ -31,10 +35,10 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
-from orbitsight.eval.pose_error import symmetry_group
-from orbitsight.fit.sides import keep_seen_sides, lower_bounds
+from orbitsight.eval.pose_error import rotation_error_deg, symmetry_group
+from orbitsight.fit.sides import keep_seen_sides, lower_bounds, turn_param_names, turn_sides
 from orbitsight.fit.support import SUPPORT_PARAM, keep_seen_part
-from orbitsight.map.types import MapObject
+from orbitsight.map.types import UNDECIDED_TURNS, MapObject
 from orbitsight.structures import ObjectEstimate
 
 #: Cost given to pairs outside the gate (never chosen by the assignment).
@@ -188,6 +192,23 @@ class Observation:
     (``ObjectEstimate.extra['guessed_sides']``, ``fit.object._left_at_start``): the side
     seen stays where it was seen when the fused parameter moves it, as for
     ``open_sides``, but the guess is no lower bound."""
+    undecided: str = ""
+    """The turn of the frame the fit guessed (``ObjectEstimate.extra['undecided']``, a key
+    of ``UNDECIDED_TURNS``; '' for a decided estimate)."""
+
+    def turned(self, turn: np.ndarray, class_name: str) -> Observation:
+        """This observation with the frame turned by (3, 3) ``turn`` (one of its
+        ``UNDECIDED_TURNS``) about its origin: the names of its open and guessed sides
+        follow the axes, and so do the parameters measured along them (a quarter turn
+        swaps a panel's L and W, and their names in ``unmeasured``)."""
+        T = np.array(self.T_world_obj, np.float64, copy=True)
+        T[:3, :3] = T[:3, :3] @ turn
+        names = turn_param_names(class_name, turn)
+        return replace(self, T_world_obj=T,
+                       params={names.get(k, k): v for k, v in self.params.items()},
+                       unmeasured=frozenset(names.get(n, n) for n in self.unmeasured),
+                       open_sides=turn_sides(turn, self.open_sides),
+                       guessed_sides=turn_sides(turn, self.guessed_sides))
 
 
 @lru_cache(maxsize=64)
@@ -324,9 +345,10 @@ class Track:
         if span < 2:
             return None
         syms = get_template(self.class_name).symmetries
-        ref = self.observations[int(np.argmax([o.weight for o in self.observations]))]
+        decided = self._decided(self.observations)
+        ref = decided[int(np.argmax([o.weight for o in decided]))]
         R_ref = ref.T_world_obj[:3, :3]
-        Rs = np.stack([o.T_world_obj[:3, :3] for o in self.observations])
+        Rs = np.stack([o.T_world_obj[:3, :3] for o in decided])
         rv = Rotation.from_matrix(align_to_symmetry(Rs, R_ref, syms) @ R_ref.T).as_rotvec()
         A = np.stack([np.ones_like(t), t], axis=1)
         moving = False
@@ -373,11 +395,12 @@ class Track:
         # parameters from all observations (the object's size does not change); a
         # moving track's pose from its recent ones carried to its last frame, the ones
         # carried farther weighted down (FusionConfig.carry_frames)
-        names = list(self.observations[0].params)
-        p_mean, p_std = self._params(names, cfg, middle)
+        aligned = self._decided(self.observations)
+        names = list(aligned[0].params)
+        p_mean, p_std = self._params(aligned, names, cfg, middle)
         fused = dict(zip(names, map(float, p_mean), strict=True))
         last = self.observations[-1].frame
-        obs = [self._rebased(o, fused, cfg) for o in self.observations
+        obs = [self._rebased(o, fused, cfg) for o in aligned
                if mot is None or last - o.frame <= 3 * cfg.carry_frames]
         w = np.array([o.weight for o in obs])
         if mot is not None:
@@ -389,9 +412,9 @@ class Track:
         R, r_std = mean_rotation(Rs, w, syms, cfg)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t_mean
-        bounds = self._lower_bounds(names)
+        bounds = self._lower_bounds(aligned, names)
         guessed = tuple(n for n in names if n not in bounds
-                        and all(n in o.unmeasured for o in self.observations))
+                        and all(n in o.unmeasured for o in aligned))
         ranges = get_template(self.class_name).param_ranges
         for n in guessed:  # a guess is as uncertain as the catalog's range allows
             p_std[names.index(n)] = (ranges[n][1] - ranges[n][0]) / np.sqrt(12.0)
@@ -403,14 +426,38 @@ class Track:
             T_world_obj=T, pose_std=np.concatenate([r_std, t_std]),
             param_std=dict(zip(names, map(float, p_std), strict=True)),
             first_frame=self.observations[0].frame, last_frame=last, moving=mot is not None,
-            lower_bounds=bounds, unmeasured=guessed)
+            lower_bounds=bounds, unmeasured=guessed,
+            undecided=min((o.undecided for o in self.observations), key=_turns))
 
-    def _lower_bounds(self, names: list[str]) -> tuple[str, ...]:
-        """Parameters that every observation holds as a lower bound."""
-        bounds = [lower_bounds(self.class_name, o.open_sides) for o in self.observations]
+    def _decided(self, obs: list[Observation]) -> list[Observation]:
+        """``obs`` with each undecided observation (``Observation.undecided``) turned by
+        the one of its turns (or none) that brings it nearest the most decided
+        observation (fewest turns left open, then the best-weighted), under the class's
+        symmetries: the observations that saw how the target is turned decide it for
+        those that could not."""
+        if not any(o.undecided for o in obs):
+            return obs
+        ref = min(obs, key=lambda o: (_turns(o.undecided), -o.weight))
+        R_ref = ref.T_world_obj[:3, :3]
+        tpl = get_template(self.class_name)
+        out = []
+        for o in obs:
+            if o.undecided and o is not ref:
+                # a turn that carries a size out of the catalog's range is no way to see it
+                ways = [o, *(w for w in (o.turned(t, self.class_name)
+                                         for t in UNDECIDED_TURNS[o.undecided])
+                             if _in_ranges(w.params, tpl.param_ranges))]
+                o = min(ways, key=lambda w: rotation_error_deg(w.T_world_obj[:3, :3], R_ref,
+                                                               tpl.symmetries))
+            out.append(o)
+        return out
+
+    def _lower_bounds(self, obs: list[Observation], names: list[str]) -> tuple[str, ...]:
+        """Parameters that every observation of ``obs`` holds as a lower bound."""
+        bounds = [lower_bounds(self.class_name, o.open_sides) for o in obs]
         return tuple(n for n in names if all(n in b for b in bounds))
 
-    def _params(self, names: list[str], cfg: FusionConfig,
+    def _params(self, obs: list[Observation], names: list[str], cfg: FusionConfig,
                 middle: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(mean, std) per parameter over all observations; a parameter that some
         observations did not measure (``Observation.unmeasured``) from the others when
@@ -419,18 +466,18 @@ class Track:
         (``Observation.open_sides``), at least ``cfg.bound_quantile`` of those bounds
         (of those within the measured ones' spread where ``cfg.bound_trim`` applies);
         with ``middle``, one that only bounds hold at least the catalog range's middle."""
-        pv = np.array([[o.params[n] for n in names] for o in self.observations])
-        w = np.array([o.weight for o in self.observations])
+        pv = np.array([[o.params[n] for n in names] for o in obs])
+        w = np.array([o.weight for o in obs])
         mean, std, _ = robust_mean(pv, w, cfg.trim_mads, cfg.trim_floor_m)
         least_seen = {p: k for c, p, k in cfg.part_min_measured if c == self.class_name}
         for j, n in enumerate(names):
-            seen = np.array([n not in o.unmeasured for o in self.observations])
+            seen = np.array([n not in o.unmeasured for o in obs])
             if seen.sum() >= least_seen.get(n, cfg.min_measured) and not seen.all():
                 m, s, _ = robust_mean(pv[seen, j], w[seen], cfg.trim_mads, cfg.trim_floor_m)
                 mean[j], std[j] = m[0], s[0]
                 continue
             bound = np.array([n in lower_bounds(self.class_name, o.open_sides)
-                              for o in self.observations])
+                              for o in obs])
             if not bound.any():
                 continue
             bounds = pv[bound, j]
@@ -498,7 +545,8 @@ class ObjectFusion:
             float(e.score) / rng ** self.cfg.range_power,
             frozenset(e.extra.get("unmeasured", ())),
             frozenset(e.extra.get("open_sides", ())),
-            frozenset(e.extra.get("guessed_sides", ())))
+            frozenset(e.extra.get("guessed_sides", ())),
+            str(e.extra.get("undecided", "")))
 
     def cost_matrix(self, frame: int, estimates: list[ObjectEstimate]) -> np.ndarray:
         """(E, T) association costs; _BIG outside the gate or across classes.  An
@@ -572,3 +620,14 @@ class ObjectFusion:
     def current(self) -> list[MapObject]:
         """Every track's estimate, seen once included (for explaining depth in this frame)."""
         return [t.estimate(self.cfg) for t in self.tracks]
+
+
+def _turns(undecided: str) -> int:
+    """How many turns of the frame an observation's ``undecided`` leaves open (0: decided)."""
+    return len(UNDECIDED_TURNS.get(undecided, ())) if undecided else 0
+
+
+def _in_ranges(params: dict[str, float], ranges: dict[str, tuple[float, float]]) -> bool:
+    """Whether every parameter lies inside its catalog range (to a micrometre)."""
+    return all(ranges[k][0] - 1e-6 <= v <= ranges[k][1] + 1e-6 for k, v in params.items()
+               if k in ranges)

@@ -23,13 +23,16 @@ from orbitsight.catalog import Model, get_template
 from orbitsight.catalog.contract import LODS
 from orbitsight.catalog.primitives import PrimitiveStack
 from orbitsight.errors import OrbitsightError, TemplateError
-from orbitsight.map.types import MapObject, MapObstacle
+from orbitsight.map.types import UNDECIDED_TURNS, MapObject, MapObstacle
 
 APPROACH_FUNCTIONS: tuple[str, ...] = ("grasp", "connector", "button", "valve")
 """Keypoint functions that get an approach direction (a tool comes in along it)."""
 
 APPROACH_LOD = 2
 """The approach normal is taken on the full-detail model, independent of the export lod."""
+
+UNDECIDED_KEYPOINT_M = 0.01
+"""A keypoint that an object's undecided turn moves farther than this is undecided."""
 
 MARGIN_SAMPLES = 4000
 """Surface samples of the full model used to measure how far it sticks out of lod n."""
@@ -116,6 +119,14 @@ def object_model(obj: MapObject, lod: int = 2) -> Model:
     return model
 
 
+def shown_lod(obj: MapObject, lod: int) -> int:
+    """The lod at which the exports give ``obj`` when ``lod`` is asked for: its lod-0 shape
+    where a turn of its frame is undecided (``MapObject.undecided``: a panel's hinge
+    placed on a guessed side would be half the time on the wrong one), else ``lod``."""
+    lod = check_lod(lod)
+    return 0 if obj.undecided else lod
+
+
 def object_pose(obj: MapObject) -> np.ndarray:
     """(4, 4) float64 T_world_obj of ``obj``, checked."""
     return check_pose(obj.T_world_obj, f"map object {obj.id} ({obj.class_name}) T_world_obj")
@@ -169,6 +180,9 @@ class WorldKeypoint:
     """(3,) float64 position, world frame, metres."""
     approach_world: np.ndarray | None
     """(3,) float64 outward unit normal, world frame; None for functions without one."""
+    decided: bool = True
+    """False where the object's undecided turn (``MapObject.undecided``) moves the
+    keypoint by more than ``UNDECIDED_KEYPOINT_M``: it may be where the turn puts it."""
 
 
 def keypoint_normals_obj(obj: MapObject) -> np.ndarray:
@@ -183,13 +197,17 @@ def world_keypoints(obj: MapObject) -> list[WorldKeypoint]:
     """Every template keypoint of ``obj`` in the world frame, catalog order."""
     T = object_pose(obj)
     model = object_model(obj, APPROACH_LOD)
-    kp_world = np.asarray(model.keypoints) @ T[:3, :3].T + T[:3, 3]
+    kp_obj = np.asarray(model.keypoints, np.float64)
+    kp_world = kp_obj @ T[:3, :3].T + T[:3, 3]
     normals_world = keypoint_normals_obj(obj) @ T[:3, :3].T
+    decided = np.ones(len(kp_obj), bool)
+    for turn in UNDECIDED_TURNS.get(obj.undecided, ()) if obj.undecided else ():
+        decided &= np.linalg.norm(kp_obj @ turn.T - kp_obj, axis=1) <= UNDECIDED_KEYPOINT_M
     out = []
     for i, (name, fn) in enumerate(zip(model.keypoint_names, model.keypoint_functions,
                                        strict=True)):
         approach = normals_world[i] if fn in APPROACH_FUNCTIONS else None
-        out.append(WorldKeypoint(name, fn, kp_world[i], approach))
+        out.append(WorldKeypoint(name, fn, kp_world[i], approach, bool(decided[i])))
     return out
 
 

@@ -38,6 +38,7 @@ from orbitsight.map.lod import (
     object_pose,
     obstacle_box,
     obstacle_label,
+    shown_lod,
     world_keypoints,
 )
 from orbitsight.map.types import MapObject, MapObstacle, SceneMap
@@ -136,11 +137,13 @@ def primitive_shape(prim, T_world_obj: np.ndarray, color=(0.0, 0.0, 0.0, 0.0)) -
 def object_collision(obj: MapObject, lod: int = 2) -> CollisionObject:
     """One collision object: every catalog primitive of ``obj`` at ``lod``, world frame."""
     T = object_pose(obj)
-    model = object_model(obj, lod)
+    model = object_model(obj, shown_lod(obj, lod))
     rgba = tuple(c / 255.0 for c in class_colour(model.template.category_id))
     shapes = [primitive_shape(p.primitive, T, rgba) for p in model.parts]
     subframes = []
     for kp in world_keypoints(obj):
+        if not kp.decided:  # a subframe is a place to go: not one the turn may move
+            continue
         R = T[:3, :3] if kp.approach_world is None else rotation_z_to(kp.approach_world)
         subframes.append((kp.name, kp.xyz_world, quat_from_matrix(R)))
     return CollisionObject(object_label(obj), shapes, subframes)

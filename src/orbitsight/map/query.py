@@ -46,6 +46,7 @@ from orbitsight.map.lod import (
     object_pose,
     obstacle_box,
     obstacle_mesh_world,
+    shown_lod,
 )
 from orbitsight.map.types import SceneMap
 
@@ -198,9 +199,10 @@ class MapQuery:
                 self.items.append(_Voxels(centres, vox.cfg.voxel_m))
                 self.ids.append(OCCUPIED_ID)
         for obj in scene.objects:
-            model = object_model(obj, self.lod)
+            lod = shown_lod(obj, self.lod)
+            model = object_model(obj, lod)
             stack = PrimitiveStack.from_primitives(p.primitive for p in model.parts)
-            margin = lod_margin(obj, self.lod) if conservative else 0.0
+            margin = lod_margin(obj, lod) if conservative else 0.0
             self.items.append(_PlacedModel(stack, object_pose(obj), margin))
             self.ids.append(int(obj.id))
         for obs in scene.obstacles:

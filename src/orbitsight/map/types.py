@@ -12,6 +12,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+_QUARTER_Z = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+#: The turns of the template frame that an undecided placement may be off by, by the
+#: name in ``ObjectEstimate.extra['undecided']`` (``fit.plate``: a solar panel seen with
+#: no keypoint, whose hinge may be on either side, and whose length may lie along either
+#: side of its outline where both fit the catalog's sizes): rotations in the template's
+#: own frame, the identity left out.  A quarter turn carries the parameters along one
+#: axis to the other (``turn_params``).
+UNDECIDED_TURNS: dict[str, tuple[np.ndarray, ...]] = {
+    "hinge side": (np.diag([-1.0, -1.0, 1.0]),),  # a half turn about z
+    "length axis and hinge side": (_QUARTER_Z, np.diag([-1.0, -1.0, 1.0]), _QUARTER_Z.T),
+}
+
 
 @dataclass
 class MapObject:
@@ -47,6 +60,12 @@ class MapObject:
     feed was never seen (``fit.rim``), a handrail's height with neither a base keypoint
     nor its surface.  Their value is the fits' guess (the catalog default or the fit's
     start), and their ``param_std`` the spread of a uniform over the catalog range."""
+    undecided: str = ""
+    """A turn of the frame no observation decided (a key of ``UNDECIDED_TURNS``: a solar
+    panel's 'hinge side' when it was only ever seen with no keypoint): the shape at lod 0
+    stands where it was seen, but the parts and keypoints the turn moves may be on the
+    other side, so the exports give the object at lod 0 (``map.lod.shown_lod``) and name
+    its keypoints undecided."""
 
 
 @dataclass
