@@ -624,7 +624,7 @@ class ObjectFusion:
 
 def _turns(undecided: str) -> int:
     """How many turns of the frame an observation's ``undecided`` leaves open (0: decided)."""
-    return len(UNDECIDED_TURNS.get(undecided, ())) if undecided else 0
+    return len(UNDECIDED_TURNS.get(undecided, ()))
 
 
 def _in_ranges(params: dict[str, float], ranges: dict[str, tuple[float, float]]) -> bool:

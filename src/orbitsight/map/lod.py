@@ -201,7 +201,7 @@ def world_keypoints(obj: MapObject) -> list[WorldKeypoint]:
     kp_world = kp_obj @ T[:3, :3].T + T[:3, 3]
     normals_world = keypoint_normals_obj(obj) @ T[:3, :3].T
     decided = np.ones(len(kp_obj), bool)
-    for turn in UNDECIDED_TURNS.get(obj.undecided, ()) if obj.undecided else ():
+    for turn in UNDECIDED_TURNS.get(obj.undecided, ()):
         decided &= np.linalg.norm(kp_obj @ turn.T - kp_obj, axis=1) <= UNDECIDED_KEYPOINT_M
     out = []
     for i, (name, fn) in enumerate(zip(model.keypoint_names, model.keypoint_functions,
