@@ -174,9 +174,38 @@ def test_a_tank_seen_with_one_lug_or_its_feed_port_is_placed(seed):
         assert not isinstance(est, Skip), (keep, est)
         rot = S.rotation_error_deg("fuel_tank", est.T_cam_obj[:3, :3], T[:3, :3])
         assert rot < 3.0 and np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01, (keep, rot)
-    # the valve alone leaves the roll free: skipped, as before
-    est = fit_object(det, _only(lifted, names, "valve"), refined, EYE, TANK)
+    # the valve alone leaves the roll free: skipped, as before (no shell, here)
+    no_shell = replace(TANK, cloud_shell=())
+    est = fit_object(det, _only(lifted, names, "valve"), refined, EYE, no_shell)
     assert isinstance(est, Skip) and "the cloud-only fit needs 2" in est.reason
+    assert est.shell is None
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_tank_seen_with_no_deciding_keypoint_is_a_skip_with_its_shell(seed):
+    """The valve alone, or no keypoint: the roll about the axis and the turn end for end
+    are not told, so the skip stands, but the capsule (the same under both) is placed as
+    a shell for the map: its axis and R as the cloud shows them, and with no keypoint its
+    centre and C too.  (With the valve alone the keypoint can pull C long: seed 3's shell
+    has C 0.262 against 0.174 and its centre 46 mm off.)  Not with stereo depth
+    (``cloud_shell_stereo``)."""
+    det, lifted, refined, params, T = _inputs("fuel_tank", seed)
+    names = list(get_template("fuel_tank").keypoint_names)
+    for keep in ("valve", None):
+        kept = _only(lifted, names, keep) if keep else _keep(lifted, 0)
+        est = fit_object(det, kept, refined, EYE, TANK)
+        assert isinstance(est, Skip) and "the cloud-only fit needs 2" in est.reason, est
+        assert est.reason.endswith("(placed as its shell for the map)")
+        shell = est.shell
+        assert shell is not None and shell.extra["undecided"] == "roll and ends"
+        axis = abs(float(shell.T_cam_obj[:3, 2] @ T[:3, 2]))
+        assert np.degrees(np.arccos(min(axis, 1.0))) < 3.0, (keep, axis)
+        assert abs(shell.params["R"] - params["R"]) < 0.01, (keep, shell.params, params)
+        if keep is None:
+            assert np.linalg.norm(shell.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01
+            assert abs(shell.params["C"] - params["C"]) < 0.01, (shell.params, params)
+    est = fit_object(det, _keep(lifted, 0), refined, EYE, TANK.for_depth("stereo"))
+    assert isinstance(est, Skip) and est.shell is None
 
 
 def test_a_tie_between_two_poses_far_apart_is_no_decision():

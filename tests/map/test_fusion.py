@@ -531,3 +531,58 @@ def test_shells_with_the_length_axis_undecided_are_turned_and_their_sizes_swappe
     assert rotation_error_deg(obj.T_world_obj[:3, :3], T[:3, :3], syms) < 2.0
     assert abs(obj.params["L"] - 1.2) < 1e-6 and abs(obj.params["W"] - 0.7) < 1e-6, obj.params
     assert obj.undecided == ""
+
+
+def test_tank_shells_rolled_and_turned_end_for_end_agree_with_the_decided_frames():
+    """A fuel tank placed from its keypoints in three frames and as shells in nine
+    (``FitConfig.cloud_shell``: its roll and ends a guess, each shell rolled at random and
+    every other one turned end for end): the shells are turned back to within the turns'
+    15-degree step, so the fused frame is the decided one; shells alone keep the axis and
+    name the turn undecided."""
+    rng = np.random.default_rng(8)
+    T = S.pose([0.2, -0.1, 1.6], [0.5, -0.3, 0.2])
+    params = {"R": 0.2, "C": 0.3}
+    flip = np.diag([1.0, -1.0, -1.0])
+
+    def shell(T_f, k):
+        T_f = T_f.copy()
+        roll = Rotation.from_euler("z", rng.uniform(0, 360), degrees=True).as_matrix()
+        T_f[:3, :3] = T_f[:3, :3] @ roll @ (flip if k % 2 else np.eye(3))
+        e = S.estimate("fuel_tank", T_f, dict(params))
+        e.extra["undecided"] = "roll and ends"
+        return e
+
+    fusion, alone = ObjectFusion(FusionConfig()), ObjectFusion(FusionConfig())
+    for f in range(12):
+        T_f = _noisy(rng, T, 0.003, 0.5)
+        e = S.estimate("fuel_tank", T_f, dict(params)) if f % 4 == 0 else shell(T_f, f)
+        fusion.update(f, [e])
+        alone.update(f, [shell(T_f, f)])
+    (obj,) = fusion.objects()
+    assert obj.undecided == ""
+    assert rotation_error_deg(obj.T_world_obj[:3, :3], T[:3, :3]) < 4.0
+    assert np.linalg.norm(obj.T_world_obj[:3, 3] - T[:3, 3]) < 0.005
+    (obj,) = alone.objects()
+    assert obj.undecided == "roll and ends"
+    axis = abs(float(obj.T_world_obj[:3, 2] @ T[:3, 2]))
+    assert np.degrees(np.arccos(min(axis, 1.0))) < 2.0
+    assert np.linalg.norm(obj.T_world_obj[:3, 3] - T[:3, 3]) < 0.005
+
+
+def test_shells_that_disagree_on_where_the_target_is_do_not_enter_the_map():
+    """A map object only shells made enters the output map only where their positions
+    agree (``FusionConfig.shell_max_spread_m``); scattered by 8 cm they are no evidence
+    of a target (they are still tracked, and a decided observation makes the object)."""
+    rng = np.random.default_rng(9)
+    T = S.pose([0.0, 0.0, 1.5], [0.1, 0.2, 0.3])
+    for sigma, kept in ((0.003, True), (0.08, False)):
+        fusion = ObjectFusion(FusionConfig())
+        for f in range(10):
+            e = S.estimate("fuel_tank", _noisy(rng, T, sigma, 0.5), {"R": 0.2, "C": 0.3})
+            e.extra["undecided"] = "roll and ends"
+            fusion.update(f, [e])
+        assert len(fusion.current()) == 1
+        assert len(fusion.objects()) == int(kept), sigma
+        fusion.update(10, [S.estimate("fuel_tank", T, {"R": 0.2, "C": 0.3})])
+        (obj,) = fusion.objects()
+        assert obj.undecided == ""

@@ -193,6 +193,16 @@ class FitConfig:
     cloud as well (f293302d: 0.2 against 0.3-0.4 mm); fr93203d frame 18's dish, whose
     rim a box hides, was refused at the right boresight with D at its bound (211 mm
     off), and the next fit, 168 degrees off, fitted at 12 mm against 2.2."""
+    cloud_shell: tuple[tuple[str, str], ...] = (("fuel_tank", "roll and ends"),)
+    """(class, turn) placed as a shell (``Skip.shell``, ``extra['undecided']`` = turn)
+    where the cloud-only fit would be refused for too few keypoints seen, or for a cloud
+    that does not decide between two poses: a fuel tank's lod-0 capsule is the same
+    under a roll about its axis and a turn end for end, which its valve, lugs and feed
+    port (a few points, or none in view) would tell.  With sensor depth only
+    (``cloud_shell_stereo``)."""
+    cloud_shell_stereo: tuple[tuple[str, str], ...] = ()
+    """``cloud_shell`` with stereo depth (``for_depth``): its tank clouds with no keypoint
+    were 72-619 mm off in a probe of six recordings (docs/fitting.md §7)."""
     cloud_max_hidden: float = 0.4
     """A cloud-only fit with no keypoint seen (``cloud_no_keypoint``) may have at most this
     share of its camera-facing surface, where there is depth, hidden behind something
@@ -362,7 +372,8 @@ class FitConfig:
             cfg = replace(cfg, keypoint_weights=self.keypoint_weights_sensor,
                           plate=replace(cfg.plate, thickness=self.plate_thickness_sensor))
         if source == "stereo":
-            cfg = replace(cfg, bar_min_depth=self.bar_min_depth_stereo)
+            cfg = replace(cfg, bar_min_depth=self.bar_min_depth_stereo,
+                          cloud_shell=self.cloud_shell_stereo)
         if source == "stereo" and cfg.support is not None:
             cfg = replace(cfg, support=replace(cfg.support, inlier_z2=self.support_stereo_z2,
                                                 standoff_ring=self.support_stereo_ring))
@@ -1019,8 +1030,13 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     decide = seen < need and len(names) > 0 and all(k in fewer for k in names)
     if decide:
         need -= 1
+    shell_turn = dict(cfg.cloud_shell).get(tpl.name)
+    shell = ""  # the skip's reason, where the fit goes on to place a shell
     if seen < need:
-        return Skip(f"{few}, {seen} seen in all (the cloud-only fit needs {need})", index)
+        shell = f"{few}, {seen} seen in all (the cloud-only fit needs {need})"
+        if shell_turn is None:
+            return Skip(shell, index)
+        decide = False
     min_share = dict(cfg.cloud_min_depth_share).get(tpl.name, 0.0)
     if depth_share < min_share and view is not None and tpl.name in cfg.rim.classes:
         return _rim(tpl, det, lifted, refined, pts, obs, valid, only, view, T_world_cam, cfg,
@@ -1059,8 +1075,10 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
         R = brief[order[0]].T_cam_obj[:3, :3]
         ratio = _alternative_ratio(tpl, R, brief, costs, cfg.cloud_alternative_deg)
         if ratio < cfg.cloud_decisive_ratio:
-            return Skip(f"{few}, {seen} seen: the cloud does not decide between two poses "
-                        f"(score ratio under {cfg.cloud_decisive_ratio})", index)
+            shell = (f"{few}, {seen} seen: the cloud does not decide between two poses "
+                     f"(score ratio under {cfg.cloud_decisive_ratio})")
+            if shell_turn is None:
+                return Skip(shell, index)
         order = order[:1]  # decided for the best brief fit: no other is tried
     # the best brief fit, refined fully; when the fit explains the cloud with faces
     # turned away from the camera, or lies where the camera sees past it, it is wrong,
@@ -1111,6 +1129,10 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
     extra = _left_at_start(tpl, best, params, by_keypoints, pts, cfg, extra)
     used = [name for name, u in zip(tpl.keypoint_names, valid_r, strict=True) if u]
     depth_used = [name for name, u in zip(tpl.keypoint_names, valid, strict=True) if u]
-    return _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
-                     rays_used=int(only.sum()),
-                     **_unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
+    est = _estimate(tpl, det, best, T_world_cam, index, n, False, cloud_only=True,
+                    rays_used=int(only.sum()),
+                    **_unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
+    if shell:  # the shape is placed, its turn is not: a shell for the map alone
+        est.extra["undecided"] = shell_turn
+        return Skip(f"{shell} (placed as its shell for the map)", index, shell=est)
+    return est

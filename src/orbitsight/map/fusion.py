@@ -35,7 +35,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from orbitsight.catalog import get_template
-from orbitsight.eval.pose_error import rotation_error_deg, symmetry_group
+from orbitsight.eval.pose_error import symmetry_group
 from orbitsight.fit.sides import keep_seen_sides, lower_bounds, turn_param_names, turn_sides
 from orbitsight.fit.support import SUPPORT_PARAM, keep_seen_part
 from orbitsight.map.types import UNDECIDED_TURNS, MapObject
@@ -144,6 +144,14 @@ class FusionConfig:
     each frame and explain its depth (``current``): there a rail guessed at 0.6 m took
     the observations of its 0.88 m neighbour 25 cm away (f1294301d).  Scored on the map
     runs (fortieth session, docs/map.md, *Fusion*)."""
+    shell_max_spread_m: float = 0.03
+    """A map object that only shells made (``MapObject.undecided``) enters the output map
+    only where its observations agree on where it is: the spread of their positions
+    (the norm of ``pose_std``'s translation part) at most this.  Shells that disagree by
+    more are no evidence of the target: over the map runs the five RGB-D tanks whose
+    shells spread 4-16 cm lay 20-434 mm off, the two within 4 mm 1-6 mm off, and the one
+    panel over 3 cm (3.4) 79 mm off (forty-first session, docs/map.md, *Fusion*,
+    *Shells*)."""
     grow_only_sides: tuple[str, ...] = ("solar_panel",)
     """Classes whose observations seen in part are moved onto the fused parameters only
     where those are larger than the extent seen (``fit.sides.keep_seen_sides``'s
@@ -440,15 +448,22 @@ class Track:
         ref = min(obs, key=lambda o: (_turns(o.undecided), -o.weight))
         R_ref = ref.T_world_obj[:3, :3]
         tpl = get_template(self.class_name)
+        group = np.stack(symmetry_group(tpl.symmetries))  # (G, 3, 3)
         out = []
         for o in obs:
             if o.undecided and o is not ref:
+                turns = np.stack([np.eye(3), *UNDECIDED_TURNS[o.undecided]])
                 # a turn that carries a size out of the catalog's range is no way to see it
-                ways = [o, *(w for w in (o.turned(t, self.class_name)
-                                         for t in UNDECIDED_TURNS[o.undecided])
-                             if _in_ranges(w.params, tpl.param_ranges))]
-                o = min(ways, key=lambda w: rotation_error_deg(w.T_world_obj[:3, :3], R_ref,
-                                                               tpl.symmetries))
+                names = [turn_param_names(self.class_name, t) for t in turns]
+                ok = [k == 0 or _in_ranges({n.get(p, p): v for p, v in o.params.items()},
+                                           tpl.param_ranges) for k, n in enumerate(names)]
+                # the turn whose rotation lies nearest R_ref under the class's symmetries
+                # S: the largest trace(R_ref^T R T S), the smallest geodesic angle
+                C = np.einsum("ij,njk,gkl->ngil", o.T_world_obj[:3, :3], turns, group)
+                score = np.where(ok, np.einsum("il,ngil->ng", R_ref, C).max(axis=1), -np.inf)
+                k = int(np.argmax(score))
+                if k:
+                    o = o.turned(turns[k], self.class_name)
             out.append(o)
         return out
 
@@ -613,9 +628,12 @@ class ObjectFusion:
         return kept
 
     def objects(self, min_observations: int | None = None) -> list[MapObject]:
-        """The map objects seen at least ``min_observations`` times (default: the config's)."""
+        """The map objects seen at least ``min_observations`` times (default: the config's),
+        those only shells made where they agree (``FusionConfig.shell_max_spread_m``)."""
         n = self.cfg.min_observations if min_observations is None else min_observations
-        return [t.estimate(self.cfg, output=True) for t in self._merged() if len(t.frames) >= n]
+        out = [t.estimate(self.cfg, output=True) for t in self._merged() if len(t.frames) >= n]
+        return [o for o in out if not o.undecided
+                or np.linalg.norm(o.pose_std[3:]) <= self.cfg.shell_max_spread_m]
 
     def current(self) -> list[MapObject]:
         """Every track's estimate, seen once included (for explaining depth in this frame)."""

@@ -14,15 +14,31 @@ import numpy as np
 
 _QUARTER_Z = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
+
+def _rolls(step_deg: float) -> list[np.ndarray]:
+    """Rotations about z by every ``step_deg``, the identity first."""
+    out = []
+    for a in np.radians(np.arange(0.0, 360.0, step_deg)):
+        c, s = np.cos(a), np.sin(a)
+        out.append(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
+    return out
+
+
+_END_FOR_END = np.diag([1.0, -1.0, -1.0])  # a half turn about x
+
 #: The turns of the template frame that an undecided placement may be off by, by the
 #: name in ``ObjectEstimate.extra['undecided']`` (``fit.plate``: a solar panel seen with
 #: no keypoint, whose hinge may be on either side, and whose length may lie along either
-#: side of its outline where both fit the catalog's sizes): rotations in the template's
-#: own frame, the identity left out.  A quarter turn carries the parameters along one
+#: side of its outline where both fit the catalog's sizes; a fuel tank with no keypoint
+#: that tells its roll and ends): rotations in the template's own frame, the identity
+#: left out.  A quarter turn carries the parameters along one
 #: axis to the other (``turn_params``).
 UNDECIDED_TURNS: dict[str, tuple[np.ndarray, ...]] = {
     "hinge side": (np.diag([-1.0, -1.0, 1.0]),),  # a half turn about z
     "length axis and hinge side": (_QUARTER_Z, np.diag([-1.0, -1.0, 1.0]), _QUARTER_Z.T),
+    # a fuel tank's roll about its axis, every 15 degrees, and its turn end for end
+    # (``fit.object``, ``FitConfig.cloud_shell``): its lod-0 capsule is the same under both
+    "roll and ends": tuple([*_rolls(15.0)[1:], *(_END_FOR_END @ R for R in _rolls(15.0))]),
 }
 
 
