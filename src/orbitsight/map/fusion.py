@@ -452,11 +452,12 @@ class Track:
         out = []
         for o in obs:
             if o.undecided and o is not ref:
-                turns = np.stack([np.eye(3), *UNDECIDED_TURNS[o.undecided]])
+                turns, maps, which = _turn_set(self.class_name, o.undecided)
                 # a turn that carries a size out of the catalog's range is no way to see it
-                names = [turn_param_names(self.class_name, t) for t in turns]
-                ok = [k == 0 or _in_ranges({n.get(p, p): v for p, v in o.params.items()},
-                                           tpl.param_ranges) for k, n in enumerate(names)]
+                fits = [_in_ranges({n.get(p, p): v for p, v in o.params.items()},
+                                   tpl.param_ranges) for n in maps]
+                ok = np.array([fits[j] for j in which])
+                ok[0] = True  # the placement as it was made
                 # the turn whose rotation lies nearest R_ref under the class's symmetries
                 # S: the largest trace(R_ref^T R T S), the smallest geodesic angle
                 C = np.einsum("ij,njk,gkl->ngil", o.T_world_obj[:3, :3], turns, group)
@@ -643,6 +644,22 @@ class ObjectFusion:
 def _turns(undecided: str) -> int:
     """How many turns of the frame an observation's ``undecided`` leaves open (0: decided)."""
     return len(UNDECIDED_TURNS.get(undecided, ()))
+
+
+@lru_cache(maxsize=32)
+def _turn_set(class_name: str, undecided: str) -> tuple[np.ndarray, list[dict], list[int]]:
+    """The identity and the ``UNDECIDED_TURNS`` of ``undecided`` as (K, 3, 3); the distinct
+    renamings of ``class_name``'s parameters they make (``turn_param_names``); and for
+    each turn the index of its renaming (a tank's rolls and ends rename none)."""
+    turns = np.stack([np.eye(3), *UNDECIDED_TURNS[undecided]])
+    maps: list[dict] = []
+    which = []
+    for t in turns:
+        m = turn_param_names(class_name, t)
+        if m not in maps:
+            maps.append(m)
+        which.append(maps.index(m))
+    return turns, maps, which
 
 
 def _in_ranges(params: dict[str, float], ranges: dict[str, tuple[float, float]]) -> bool:
