@@ -586,3 +586,17 @@ def test_shells_that_disagree_on_where_the_target_is_do_not_enter_the_map():
         fusion.update(10, [S.estimate("fuel_tank", T, {"R": 0.2, "C": 0.3})])
         (obj,) = fusion.objects()
         assert obj.undecided == ""
+
+
+def test_a_roll_renames_only_the_sides_of_the_axis_it_keeps():
+    """A tank's shell rolled by 30 degrees (``"roll and ends"``): its ends stay '±z', its
+    C stays C; a side across the roll's axis has no name in the rolled frame."""
+    from orbitsight.fit.sides import turn_param_names, turn_sides
+
+    roll = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    flip = np.diag([1.0, -1.0, -1.0])
+    assert turn_sides(roll, {"+z"}) == frozenset({"+z"})
+    assert turn_sides(flip @ roll, {"+z"}) == frozenset({"-z"})
+    assert turn_param_names("fuel_tank", roll) == {"C": "C"}
+    with pytest.raises(ValueError, match="onto no axis"):
+        turn_sides(roll, {"+x"})

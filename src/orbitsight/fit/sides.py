@@ -51,20 +51,25 @@ def keep_seen_sides(class_name: str, T_obj: np.ndarray, params: dict[str, float]
 
 
 def turned_axes(turn: np.ndarray) -> dict[str, tuple[str, float]]:
-    """For a frame T turned to T @ ``turn`` ((3, 3), an axis permutation with signs):
-    each new axis letter -> (the old axis it lies along, +1 or -1)."""
+    """For a frame T turned to T @ ``turn`` ((3, 3) rotation): each new axis letter that
+    lies along an old axis -> (that old axis, +1 or -1).  A roll about z by other than a
+    quarter turn (a fuel tank's, ``map.types.UNDECIDED_TURNS``) carries only z."""
     out = {}
     for i, axis in enumerate("xyz"):
         j = int(np.argmax(np.abs(turn[:, i])))
-        out[axis] = ("xyz"[j], float(np.sign(turn[j, i])))
+        if abs(turn[j, i]) > 1.0 - 1e-6:
+            out[axis] = ("xyz"[j], float(np.sign(turn[j, i])))
     return out
 
 
 def turn_sides(turn: np.ndarray, sides) -> frozenset[str]:
-    """The names ('-x', '+y', ...) of ``sides`` of a frame T in the frame T @ ``turn``."""
+    """The names ('-x', '+y', ...) of ``sides`` of a frame T in the frame T @ ``turn``;
+    a side on an axis the turn carries onto no axis has no name there: an error."""
     new_of = {old: (new, sign) for new, (old, sign) in turned_axes(turn).items()}
     out = set()
     for side in sides:
+        if side[1] not in new_of:
+            raise ValueError(f"side {side!r}: the turn carries its axis onto no axis")
         new, sign = new_of[side[1]]
         out.add((side[0] if sign > 0 else {"+": "-", "-": "+"}[side[0]]) + new)
     return frozenset(out)
