@@ -280,11 +280,17 @@
 #   f4197302  seed 97302, 60 frames
 #   f4197303  seed 97303, 60 frames, one moving object
 # SET=fresh42: three more, fixed in the forty-first session, after fresh41's run and
-# before any of these was generated, to be run once on a later final code (blocks
-# map-f4297NNN); develop nothing on them:
+# before any of these was generated, run once at the start of the forty-second session on
+# the forty-first's final code fbb42fb (blocks map-f4297NNN; development data since):
 #   f4297401  seed 97401, 60 frames, one moving object
 #   f4297402  seed 97402, 60 frames
 #   f4297403  seed 97403, 60 frames, one moving object
+# SET=fresh43: three more, fixed in the forty-second session, after fresh42's run and
+# before any of these was generated, to be run once on a later final code (blocks
+# map-f4397NNN); develop nothing on them:
+#   f4397501  seed 97501, 60 frames, one moving object
+#   f4397502  seed 97502, 60 frames
+#   f4397503  seed 97503, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -378,10 +384,12 @@ elif [ "$SET" = fresh41 ]; then
   RUNS=$'f4197301 97301 60 1\nf4197302 97302 60 0\nf4197303 97303 60 1'
 elif [ "$SET" = fresh42 ]; then
   RUNS=$'f4297401 97401 60 1\nf4297402 97402 60 0\nf4297403 97403 60 1'
+elif [ "$SET" = fresh43 ]; then
+  RUNS=$'f4397501 97501 60 1\nf4397502 97502 60 0\nf4397503 97503 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41 or fresh42, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41, fresh42 or fresh43, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
