@@ -252,19 +252,19 @@ def test_a_fuel_tank_whose_cloud_shows_one_dome_leaves_its_length_a_lower_bound(
 
 
 def test_the_open_end_test_holds_at_the_catalogs_longest_tank():
-    """``_open_ends`` steps C to see which keypoints move with it: at C = 0.6, the
+    """``open_ends`` steps C to see which keypoints move with it: at C = 0.6, the
     catalog's largest, that step must not leave the range (map60d's tank fitted at the
     bound had stopped a run)."""
     from orbitsight.catalog import get_template
     from orbitsight.fit.joint import JointResult
-    from orbitsight.fit.object import _open_ends
+    from orbitsight.fit.evidence import open_ends
 
     tpl = get_template("fuel_tank")
     params = {"R": 0.2, "C": 0.6}
     best = JointResult(np.eye(4), params, 0.0, 0.0, 0.0, 0, True)
     pts = np.array([[0.0, 0.1, -0.5], [0.1, 0.0, -0.45], [0.0, -0.1, -0.48]] * 10)
-    out = _open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
+    out = open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
                      with_depth=["bottom"])
     assert out["open_sides"] == ["+z"] and out["unmeasured"] == ("C",)
-    assert _open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
+    assert open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
                       with_depth=["bottom", "lug_a"]) == {}

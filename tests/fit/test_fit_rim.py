@@ -251,7 +251,7 @@ def test_points_on_the_boom_alone_are_no_sign_of_the_feed(fitted_f, feed_seen, g
     from types import SimpleNamespace
 
     from orbitsight.catalog import get_template
-    from orbitsight.fit.object import _unevidenced
+    from orbitsight.fit.evidence import unevidenced
 
     rng = np.random.default_rng(0)
     a = rng.uniform(0, 2 * np.pi, 400)
@@ -262,12 +262,12 @@ def test_points_on_the_boom_alone_are_no_sign_of_the_feed(fitted_f, feed_seen, g
     pts = pts_obj @ T[:3, :3].T + T[:3, 3]
     best = SimpleNamespace(T_cam_obj=T, params={"D": 0.6, "F": fitted_f})
     tpl, cfg = get_template("antenna_dish"), FitConfig()
-    extra = _unevidenced(tpl, best, pts, [], cfg, {})
+    extra = unevidenced(tpl, best, pts, [], cfg, {})
     assert ("F" in extra.get("unmeasured", ())) == guessed, extra
     # counting every point near the tip, as before the off-axis distance, the boom's own
     # points pass for the feed
     on_axis = replace(cfg, part_evidence=tuple(e[:5] + (0.0,) for e in cfg.part_evidence))
-    assert "F" not in _unevidenced(tpl, best, pts, [], on_axis, {}).get("unmeasured", ())
+    assert "F" not in unevidenced(tpl, best, pts, [], on_axis, {}).get("unmeasured", ())
 
 
 @pytest.mark.parametrize(("fitted_s", "knob_seen", "guessed"), [
@@ -280,7 +280,7 @@ def test_a_grapple_fixture_names_s_unmeasured_when_nothing_saw_its_knob(fitted_s
     from types import SimpleNamespace
 
     from orbitsight.catalog import get_template
-    from orbitsight.fit.object import _unevidenced
+    from orbitsight.fit.evidence import unevidenced
 
     rng = np.random.default_rng(0)
     a = rng.uniform(0, 2 * np.pi, 400)
@@ -292,8 +292,8 @@ def test_a_grapple_fixture_names_s_unmeasured_when_nothing_saw_its_knob(fitted_s
     T = _pose(35.0)
     pts = pts_obj @ T[:3, :3].T + T[:3, 3]
     best = SimpleNamespace(T_cam_obj=T, params={"B": 0.3, "S": fitted_s})
-    extra = _unevidenced(get_template("grapple_fixture"), best, pts, [], FitConfig(), {})
+    extra = unevidenced(get_template("grapple_fixture"), best, pts, [], FitConfig(), {})
     assert ("S" in extra.get("unmeasured", ())) == guessed, extra
     # the knob keypoint fitted measures S whatever the points
-    used = _unevidenced(get_template("grapple_fixture"), best, pts, ["knob"], FitConfig(), {})
+    used = unevidenced(get_template("grapple_fixture"), best, pts, ["knob"], FitConfig(), {})
     assert "S" not in used.get("unmeasured", ())

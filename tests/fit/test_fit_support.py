@@ -350,7 +350,8 @@ def test_a_rail_fitted_upside_down_with_its_height_unmeasured_is_turned_by_the_d
     import scenes as S
 
     from orbitsight.catalog import get_template
-    from orbitsight.fit.object import FitConfig, _measured, _turn_by_view
+    from orbitsight.fit.evidence import measured_result
+    from orbitsight.fit.object import FitConfig, _turn_by_view
 
     fr, params, T = S.scene("handrail", 2, distance=1.2, neighbour=False)
     # the hull it is mounted on: the plane of its feet, wherever the rail is not
@@ -366,8 +367,8 @@ def test_a_rail_fitted_upside_down_with_its_height_unmeasured_is_turned_by_the_d
     h = params["S"] + 0.0125  # the bar's axis
     half = np.diag([1.0, -1.0, -1.0, 1.0])
     half[2, 3] = 2.0 * h
-    right = _measured(tpl, T, params, pts, cfg)
-    upside_down = _measured(tpl, T @ half, params, pts, cfg)
+    right = measured_result(tpl, T, params, pts, cfg)
+    upside_down = measured_result(tpl, T @ half, params, pts, cfg)
     guess = {"unmeasured": ("S",)}
     turned, extra = _turn_by_view(tpl, upside_down, guess, pts, view, cfg)
     assert np.allclose(turned.T_cam_obj, T, atol=1e-9) and extra["turned_by_view"] > 0.1

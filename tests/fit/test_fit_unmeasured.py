@@ -1,5 +1,5 @@
 """A size that nothing measured is named unmeasured, with the face seen, not passed off as
-measured: an ORU box seen on its handle face alone (``fit.object._left_at_start``)."""
+measured: an ORU box seen on its handle face alone (``fit.evidence.left_at_start``)."""
 
 from __future__ import annotations
 

@@ -102,7 +102,7 @@ class PlateConfig:
     """A plate seen with no keypoint is still placed where its outline tells which side
     is its length (only one of the two axes fits the catalog's sizes): the hinge side is
     then a guess, named in ``Placement.undecided``, and the placement is no estimate but
-    the plate's shell for the map (``fit.object``: ``Skip.shell``)."""
+    the plate's shell for the map (``fit.config.Skip.shell``)."""
     shell_either_axis: bool = False
     """... and where either of its outline's axes fits the catalog's sizes as its length,
     with the length along the longer side seen and the quarter turns a guess too.  Off:

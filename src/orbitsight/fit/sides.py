@@ -24,7 +24,7 @@ length and width; a handrail's distance between its standoffs, which its bar
 overhangs by the same amount at both ends; a fuel tank's cylinder length, between its
 two domes (seen from one end, ``FitConfig.open_ends``); an ORU box's three sizes, none
 of them ever open, whose side seen the map keeps when a fit left one of them unmeasured
-(``extra['guessed_sides']``, ``fit.object``)."""
+(``extra['guessed_sides']``, ``fit.evidence``)."""
 
 
 def lower_bounds(class_name: str, open_sides) -> frozenset[str]:

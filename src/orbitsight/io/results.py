@@ -54,7 +54,7 @@ def object_record(est: ObjectEstimate) -> dict:
         rec["open_sides"] = list(est.extra.get("open_sides", ()))
     if est.extra.get("unmeasured"):  # parameters the fit did not measure: guesses
         rec["unmeasured"] = list(est.extra["unmeasured"])
-    if est.extra.get("guessed_sides"):  # the faces a guessed size did not see (fit.object)
+    if est.extra.get("guessed_sides"):  # the faces a guessed size did not see (fit.evidence)
         rec["guessed_sides"] = list(est.extra["guessed_sides"])
     if est.extra.get("undecided"):  # a shell: the turn named is a guess (fit.plate)
         rec["undecided"] = est.extra["undecided"]

@@ -18,7 +18,7 @@ line in time by more than the noise is *moving*: it is then predicted with a
 constant velocity for association and reported from its recent observations, never
 duplicated.  Tracks seen fewer than ``min_observations`` times do not enter the
 output map.  A placement whose frame is known only up to a turn (a shell,
-``fit.object.Skip.shell``: a solar panel seen with no keypoint, its hinge side a guess)
+``fit.config.Skip.shell``: a solar panel seen with no keypoint, its hinge side a guess)
 is turned to agree with the track's decided observations before the rotations are
 averaged; a map object that only such placements made keeps the turn undecided
 (``MapObject.undecided``).
@@ -197,7 +197,7 @@ class Observation:
     fused parameters move them."""
     guessed_sides: frozenset[str] = frozenset()
     """The sides away from the points seen along a parameter the fit left at its guess
-    (``ObjectEstimate.extra['guessed_sides']``, ``fit.object._left_at_start``): the side
+    (``ObjectEstimate.extra['guessed_sides']``, ``fit.evidence.left_at_start``): the side
     seen stays where it was seen when the fused parameter moves it, as for
     ``open_sides``, but the guess is no lower bound."""
     undecided: str = ""
