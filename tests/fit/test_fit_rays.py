@@ -256,8 +256,8 @@ def test_the_open_end_test_holds_at_the_catalogs_longest_tank():
     catalog's largest, that step must not leave the range (map60d's tank fitted at the
     bound had stopped a run)."""
     from orbitsight.catalog import get_template
-    from orbitsight.fit.joint import JointResult
     from orbitsight.fit.evidence import open_ends
+    from orbitsight.fit.joint import JointResult
 
     tpl = get_template("fuel_tank")
     params = {"R": 0.2, "C": 0.6}

@@ -7,21 +7,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from orbitsight.fit.bar import BarConfig
-from orbitsight.fit.joint import (
-    JointConfig,
-)
-from orbitsight.fit.plate import (
-    PlateConfig,
-)
+from orbitsight.fit.joint import JointConfig
+from orbitsight.fit.plate import PlateConfig
 from orbitsight.fit.pose import PoseConfig
 from orbitsight.fit.rim import RimConfig
-from orbitsight.fit.size import (
-    SizeConfig,
-)
+from orbitsight.fit.size import SizeConfig
 from orbitsight.fit.support import SupportConfig
-from orbitsight.structures import (
-    ObjectEstimate,
-)
+from orbitsight.structures import ObjectEstimate
 
 #: Classes the cloud-only fit places by default.  Measured on ``make eval``'s and the
 #: map recordings (docs/fitting.md section 7): box, grapple fixture and handrail land

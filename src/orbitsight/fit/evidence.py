@@ -10,13 +10,8 @@ import numpy as np
 from orbitsight.camera import project
 from orbitsight.fit.config import FitConfig
 from orbitsight.fit.fastsdf import parametric_sdf
-from orbitsight.fit.joint import (
-    JointResult,
-    subsample,
-)
-from orbitsight.fit.plate import (
-    on_border,
-)
+from orbitsight.fit.joint import JointResult, subsample
+from orbitsight.fit.plate import on_border
 from orbitsight.fit.sides import SIDE_PARAMS, lower_bounds
 
 #: A size within this share of its catalog range from its start was left there by the

@@ -40,11 +40,7 @@ from orbitsight.fit.placements import (
     view_inconsistency,
 )
 from orbitsight.fit.pose import align_axis, kabsch, ransac_pose, second_extent
-from orbitsight.fit.size import (
-    cloud_param_mask,
-    size_from_cloud,
-    size_from_keypoints,
-)
+from orbitsight.fit.size import cloud_param_mask, size_from_cloud, size_from_keypoints
 from orbitsight.fit.support import SUPPORT_PARAM, onto_support, standoff_height
 from orbitsight.fit.visibility import view_shares
 from orbitsight.structures import (

@@ -12,10 +12,7 @@ import numpy as np
 from orbitsight.fit.bar import along_line, foot_turn, measure_bar, place_bar
 from orbitsight.fit.config import FitConfig, Skip
 from orbitsight.fit.evidence import measured_result
-from orbitsight.fit.joint import (
-    JointConfig,
-    JointResult,
-)
+from orbitsight.fit.joint import JointConfig, JointResult
 from orbitsight.fit.plate import (
     face_from_colour,
     measure_outline,
@@ -28,9 +25,7 @@ from orbitsight.fit.plate import (
 from orbitsight.fit.rim import measure_rim, place_rim
 from orbitsight.fit.support import SUPPORT_PARAM, onto_support
 from orbitsight.fit.visibility import backfacing_share, view_shares
-from orbitsight.structures import (
-    ObjectEstimate,
-)
+from orbitsight.structures import ObjectEstimate
 
 
 def own_mask(refined, det) -> np.ndarray:
