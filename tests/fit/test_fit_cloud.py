@@ -208,6 +208,22 @@ def test_a_tank_seen_with_no_deciding_keypoint_is_a_skip_with_its_shell(seed):
     assert isinstance(est, Skip) and est.shell is None
 
 
+def test_a_tank_shell_whose_shape_does_not_explain_its_cloud_is_not_placed():
+    """A shell is placed only where its capsule explains its cloud
+    (``FitConfig.shell_min_near_share``: 90 % of the points within 5 mm): the same tank
+    with 1 cm of scatter on its cloud is a plain skip saying so; with the share asked for
+    lowered it is a shell again."""
+    det, lifted, refined, _, _ = _inputs("fuel_tank", 0)
+    pts = np.asarray(refined.points_cam, np.float64)
+    scatter = np.random.default_rng(0).normal(0.0, 0.01, pts.shape)
+    noisy = replace(refined, points_cam=(pts + scatter).astype(refined.points_cam.dtype))
+    est = fit_object(det, _keep(lifted, 0), noisy, EYE, TANK)
+    assert isinstance(est, Skip) and est.shell is None, est
+    assert "its shell's shape has" in est.reason and "within 5 mm (< 90 %)" in est.reason, est
+    loose = fit_object(det, _keep(lifted, 0), noisy, EYE, replace(TANK, shell_min_near_share=0.1))
+    assert isinstance(loose, Skip) and loose.shell is not None, loose
+
+
 def test_a_tie_between_two_poses_far_apart_is_no_decision():
     from types import SimpleNamespace
 

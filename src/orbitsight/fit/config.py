@@ -143,6 +143,19 @@ class FitConfig:
     cloud_shell_stereo: tuple[tuple[str, str], ...] = ()
     """``cloud_shell`` with stereo depth (``for_depth``): its tank clouds with no keypoint
     were 72-619 mm off in a probe of six recordings (docs/fitting.md §7)."""
+    shell_min_near_share: float = 0.9
+    """A shell of ``cloud_shell`` is placed only where at least this share of its cloud
+    lies within ``shell_near_m`` of its lod-0 shape (the capsule, which the shell decides;
+    its valve, lugs and feed port are at a guessed roll); one whose cloud the shape does
+    not explain is a skip, as without shells.  On every third frame of the 33 RGB-D map
+    runs that had tank shells (forty-second session, docs/fitting.md section 7), of 309
+    shells 177 lay within 30 mm of their tank: this keeps 175 of those and 63 of the 132
+    others (the kept centres a median 9.1 mm off against 20.0, q90 111 against 240 mm);
+    the fit's rms residual at 3 mm kept 131 and 45 (it counts the parts at the guessed
+    roll); the exact-depth tanks of ``tests/fit`` hold 0.92-0.98.  Chosen on development
+    data."""
+    shell_near_m: float = 0.005
+    """``shell_min_near_share``'s distance to the shape, metres."""
     cloud_max_hidden: float = 0.4
     """A cloud-only fit with no keypoint seen (``cloud_no_keypoint``) may have at most this
     share of its camera-facing surface, where there is depth, hidden behind something

@@ -23,6 +23,7 @@ from orbitsight.fit.cloud import (
 )
 from orbitsight.fit.config import FitConfig, Skip
 from orbitsight.fit.evidence import left_at_start, measured_result, unevidenced
+from orbitsight.fit.fastsdf import parametric_sdf
 from orbitsight.fit.joint import (
     JointResult,
     finite_rows,
@@ -328,6 +329,13 @@ def _near_pose(tpl, A: np.ndarray, B: np.ndarray, deg: float = 5.0, m: float = 0
 
 
 
+def _near_share(tpl, best: JointResult, pts: np.ndarray, near_m: float) -> float:
+    """The share of ``pts`` (camera frame) within ``near_m`` of ``best``'s lod-0 shape."""
+    x = np.array([best.params[k] for k in tpl.param_names], np.float64)
+    q = (pts - best.T_cam_obj[:3, 3]) @ best.T_cam_obj[:3, :3]
+    return float(np.mean(np.abs(parametric_sdf(tpl.name, 0).sdf(x, q)) <= near_m))
+
+
 def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, index: int,
                 n: int, with_rays, support=None, open_share: float = 0.0,
                 depth_share: float = 1.0, view=None, lifted=None,
@@ -455,6 +463,11 @@ def _cloud_only(tpl, det, pts, obs, valid, weight, T_world_cam, cfg: FitConfig, 
                         rays_used=int(only.sum()),
                         **unevidenced(tpl, best, pts, used, cfg, extra, view, depth_used))
     if shell:  # the shape is placed, its turn is not: a shell for the map alone
+        near = _near_share(tpl, best, scored, cfg.shell_near_m)
+        if near < cfg.shell_min_near_share:
+            return Skip(f"{shell}, and its shell's shape has {100 * near:.0f} % of the cloud "
+                        f"within {1e3 * cfg.shell_near_m:.0f} mm (< "
+                        f"{100 * cfg.shell_min_near_share:.0f} %)", index)
         est.extra["undecided"] = shell_turn
         return Skip(f"{shell} (placed as its shell for the map)", index, shell=est)
     return est
