@@ -29,7 +29,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-import orbitsight.map.obstacles as obstacles
+import orbitsight.map.clusters as clusters
 from orbitsight.camera import invert_transform, transform_points
 from orbitsight.detect.oracle import DEGRADED, OracleDetector
 from orbitsight.eval.shape import model_surface, sample_surface
@@ -64,7 +64,7 @@ def main() -> None:
                                                     process=False), 1500, 0)
                for o in scene.get("obstacles", [])}
     drops: list[tuple[int, np.ndarray]] = []
-    fringe_of = obstacles._fringe_of
+    fringe_of = clusters.fringe_of
 
     def recording_fringe_of(mask, *rest):
         k = fringe_of(mask, *rest)
@@ -72,7 +72,7 @@ def main() -> None:
             drops.append((k, mask.copy()))
         return k
 
-    obstacles._fringe_of = recording_fringe_of
+    clusters.fringe_of = recording_fringe_of
     stride = cfg.map.obstacles.stride_px
     print("| frame | detection | class | points | on an obstacle | on a target | placed model "
           "(median distance, m) | keypoints used | unmeasured |")
@@ -106,7 +106,7 @@ def main() -> None:
                 if e is not None:
                     used = e.extra.get("keypoints_used", "–")
                     unmeasured = ", ".join(e.extra.get("unmeasured", ())) or "–"
-                    model = obstacles._model(e.class_name, tuple(sorted(e.params.items())))
+                    model = clusters.cached_model(e.class_name, tuple(sorted(e.params.items())))
                     sdf = model.sdf(transform_points(invert_transform(e.T_cam_obj), P_cam))
                     dist = f"{np.median(np.abs(sdf)):.3f}"
                 cls = (e.class_name if e is not None
@@ -117,7 +117,7 @@ def main() -> None:
                       f"{used} | {unmeasured} |",
                       flush=True)
     finally:
-        obstacles._fringe_of = fringe_of
+        clusters.fringe_of = fringe_of
 
 
 if __name__ == "__main__":
