@@ -285,12 +285,18 @@
 #   f4297401  seed 97401, 60 frames, one moving object
 #   f4297402  seed 97402, 60 frames
 #   f4297403  seed 97403, 60 frames, one moving object
-# SET=fresh43: three more, fixed in the forty-second session, after fresh42's run and
-# before any of these was generated, to be run once on a later final code (blocks
-# map-f4397NNN); develop nothing on them:
+# SET=fresh43: three more, fixed at the start of the forty-second session, after
+# fresh42's run and before any of these was generated, run once at the end of that
+# session on its code bb18bb5 (blocks map-f4397NNN; development data since):
 #   f4397501  seed 97501, 60 frames, one moving object
 #   f4397502  seed 97502, 60 frames
 #   f4397503  seed 97503, 60 frames, one moving object
+# SET=fresh44: three more, fixed in the forty-second session, after fresh43's run and
+# before any of these was generated, to be run once on a later final code (blocks
+# map-f4497NNN); develop nothing on them:
+#   f4497601  seed 97601, 60 frames, one moving object
+#   f4497602  seed 97602, 60 frames
+#   f4497603  seed 97603, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -386,10 +392,12 @@ elif [ "$SET" = fresh42 ]; then
   RUNS=$'f4297401 97401 60 1\nf4297402 97402 60 0\nf4297403 97403 60 1'
 elif [ "$SET" = fresh43 ]; then
   RUNS=$'f4397501 97501 60 1\nf4397502 97502 60 0\nf4397503 97503 60 1'
+elif [ "$SET" = fresh44 ]; then
+  RUNS=$'f4497601 97601 60 1\nf4497602 97602 60 0\nf4497603 97603 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41, fresh42 or fresh43, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41, fresh42, fresh43 or fresh44, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
