@@ -112,7 +112,9 @@ def bench_depth_stage(frames: int = 20) -> str:
 
 def bench_stereo_accuracy(frames: int = 20) -> str:
     """Stage 1 accuracy: Middlebury Cones (ours vs OpenCV default, same run) and
-    bad-1px on three generated scenes never used in tuning (seeds 90011-90013)."""
+    bad-1px on three generated scenes never used in tuning (seeds 90011-90013), with
+    the default preset and with ``bm``."""
+    from orbitsight.stereo.config import PRESETS
     from orbitsight.stereo.evaluate import (
         bad_pixel_rate_generated,
         middlebury_cones,
@@ -130,6 +132,7 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
             rec = generate_recording(tmp / f"s{seed}", seed,
                                      GenerateOptions(frames=1, seed=seed, progress=False))
             rows[f"seed {seed}"] = bad_pixel_rate_generated(rec)
+            rows[f"seed {seed}, bm"] = bad_pixel_rate_generated(rec, PRESETS["bm"])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     parts += ["Generated recordings (targets: catalog objects' pixels with ground-truth depth; "
@@ -137,10 +140,12 @@ def bench_stereo_accuracy(frames: int = 20) -> str:
     return "\n".join(parts)
 
 
-def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float, float]:
+def mincut_iou(recording: Path, oracle_cfg, cfg=None,
+               stereo=None) -> tuple[int, float, float, float]:
     """(n, mean IoU of the detector's masks, after the min-cut, after the restore inside
     the fitted model) against the truth, the masks as `orbitsight run` makes them;
-    ``cfg``: the MinCutConfig (None: the default)."""
+    ``cfg``: the MinCutConfig (None: the default); ``stereo``: the StereoConfig (None:
+    the default preset)."""
     import numpy as np
 
     from orbitsight.detect.oracle import OracleDetector
@@ -150,7 +155,8 @@ def mincut_iou(recording: Path, oracle_cfg, cfg=None) -> tuple[int, float, float
 
     rec = Recording(recording)
     truth, degraded = OracleDetector(recording), OracleDetector(recording, oracle_cfg)
-    pipe = PipelineConfig(mincut=cfg or MinCutConfig(), map=None)
+    pipe = PipelineConfig(mincut=cfg or MinCutConfig(), map=None,
+                          **({} if stereo is None else {"stereo": stereo}))
 
     def iou(a, b):
         return (a & b).sum() / max((a | b).sum(), 1)

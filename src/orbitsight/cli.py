@@ -157,7 +157,9 @@ def _run_templates(a) -> int:
 
 STEREO_HELP = ("stereo matcher (docs/stereo.md): default, two SGBM passes with a "
                "mirrored left-right check; fast, one pass with OpenCV's own check, about "
-               "half the time for a little less accuracy (docs/benchmarks.md)")
+               "half the time for a little less accuracy; bm, OpenCV's block matcher in "
+               "one pass, about a third of the default's time (docs/benchmarks.md)")
+STEREO_PRESETS = ["default", "fast", "bm"]
 
 
 def _stereo_cfg(a):
@@ -361,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True,
                    help="folder to write (depth/, left/, rig.json)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
-    p.add_argument("--stereo", choices=["default", "fast"], default="default", help=STEREO_HELP)
+    p.add_argument("--stereo", choices=STEREO_PRESETS, default="default", help=STEREO_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p = sub.add_parser("run", help="the pipeline on a recording: detections.json, frames.jsonl")
     p.add_argument("recording", type=Path)
@@ -377,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "their point cloud for the classes where that is reliable (default: "
                    "box, grapple fixture, handrail, fuel tank, and the antenna dish where "
                    "its cloud shows its face), for all classes, or skip them")
-    p.add_argument("--stereo", choices=["default", "fast"], default="default", help=STEREO_HELP)
+    p.add_argument("--stereo", choices=STEREO_PRESETS, default="default", help=STEREO_HELP)
     p.add_argument("--max-frames", type=int, default=None, help="process only the first N")
     p.add_argument("--every", type=int, default=1, metavar="K",
                    help="process every K-th frame only (default 1: all): a quick screen "

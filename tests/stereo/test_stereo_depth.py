@@ -32,17 +32,32 @@ def _pooled(recordings, cfg=None):
     return bad, dens, rows
 
 
-def _pooled_measured(eval_recordings):
-    bad, dens, rows = _pooled(eval_recordings)
+def _pooled_measured(eval_recordings, cfg=None):
+    bad, dens, rows = _pooled(eval_recordings, cfg)
     print(f"bad-1px over valid target pixels {bad:.1%}, target density {dens:.1%}; per scene "
           + ", ".join(f"{r['bad_target']:.1%}@{r['density_target']:.0%}" for r in rows))
     return bad, dens
 
 
-def test_bad1_on_targets_meets_issue_target(eval_recordings):
-    bad, dens = _pooled_measured(eval_recordings)
+@pytest.mark.parametrize("preset", ["default", "bm"])
+def test_bad1_on_targets_meets_issue_target(eval_recordings, preset):
+    from orbitsight.stereo import PRESETS
+
+    bad, dens = _pooled_measured(eval_recordings, PRESETS[preset])
     assert dens > 0.05, f"target density {dens:.1%}: the matcher returned (almost) nothing"
     assert bad <= BAD1_TARGET, f"bad-1px {bad:.1%} > {BAD1_TARGET:.0%} (density {dens:.1%})"
+
+
+def test_block_matching_gives_the_sgbm_checks_the_same_kind_of_output(eval_recordings):
+    """mode 'bm' goes through the same range, texture, edge and speckle checks: its valid
+    pixels are accurate, and without the checks it returns more, worse pixels."""
+    bm = StereoConfig(mode="bm", block_size=15, uniqueness_ratio=5, lr_check="internal")
+    bad, dens, _ = _pooled(eval_recordings, bm)
+    bare = bm.replace(texture_threshold=0.0, edge_margin_px=0, uniqueness_ratio=0,
+                      speckle_window=0, lr_check="none")
+    bad_bare, dens_bare, _ = _pooled(eval_recordings, bare)
+    assert 0.2 < dens < dens_bare
+    assert bad < 0.8 * bad_bare, f"checks: {bad:.1%} vs unchecked block matching {bad_bare:.1%}"
 
 
 def test_checks_remove_wrong_disparities(eval_recordings):
@@ -62,7 +77,7 @@ def _deep_sky(root, frame=0):
     return cv2.erode((inst == 0).astype(np.uint8), k) > 0
 
 
-@pytest.mark.parametrize("preset", ["default", "fast"])
+@pytest.mark.parametrize("preset", ["default", "fast", "bm"])
 def test_black_sky_is_invalid(sky_recording, preset):
     from orbitsight.stereo import PRESETS
 
@@ -213,17 +228,22 @@ def test_config_rejects_bad_values():
         StereoConfig(block_size=4)
     with pytest.raises(OrbitsightError, match="lr_check"):
         StereoConfig(lr_check="ximgproc")
+    with pytest.raises(OrbitsightError, match="5-255 with mode 'bm'"):
+        StereoConfig(mode="bm", block_size=3)
+    with pytest.raises(OrbitsightError, match="mode must be one of"):
+        StereoConfig(mode="census")
 
 
-def test_depth_command_takes_the_fast_preset(distorted_recording, tmp_path, capsys):
+@pytest.mark.parametrize("preset", ["fast", "bm"])
+def test_depth_command_takes_a_preset(distorted_recording, tmp_path, preset):
     from orbitsight.cli import main
     from orbitsight.stereo import PRESETS
 
-    assert main(["depth", str(distorted_recording), "--out", str(tmp_path / "fast"),
-                 "--stereo", "fast", "--quiet"]) == 0
-    src, rgbd = Recording(distorted_recording), Recording(tmp_path / "fast")
+    assert main(["depth", str(distorted_recording), "--out", str(tmp_path / preset),
+                 "--stereo", preset, "--quiet"]) == 0
+    src, rgbd = Recording(distorted_recording), Recording(tmp_path / preset)
     f = src.frames[0]
-    fast = compute_depth(src.left(f), src.right(f), src.rig, PRESETS["fast"])
+    chosen = compute_depth(src.left(f), src.right(f), src.rig, PRESETS[preset])
     default = compute_depth(src.left(f), src.right(f), src.rig)
-    assert not np.array_equal(fast.valid, default.valid)  # the presets differ here
-    np.testing.assert_array_equal(np.isfinite(rgbd.depth_m(f)), fast.valid)
+    assert not np.array_equal(chosen.valid, default.valid)  # the presets differ here
+    np.testing.assert_array_equal(np.isfinite(rgbd.depth_m(f)), chosen.valid)

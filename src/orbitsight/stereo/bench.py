@@ -49,6 +49,8 @@ def bench_depth(frames: int = 5, configs: dict[str, StereoConfig] | None = None)
         "default + the map's obstacle layer (`orbitsight run`)":
             PRESETS["default"].replace(obstacle_layer=True),
         "fast (internal LR)": PRESETS["fast"],
+        "bm (block matching, internal LR)": PRESETS["bm"],
+        "bm + the map's obstacle layer": PRESETS["bm"].replace(obstacle_layer=True),
         "half resolution (downscale 2)": PRESETS["default"].replace(downscale=2),
     }
     tmp = Path(tempfile.mkdtemp(prefix="orbitsight-bench-depth-"))

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 from orbitsight.errors import OrbitsightError
 
 #: OpenCV's StereoSGBM modes by name.
-SGBM_MODES = ("sgbm", "3way", "hh", "hh4")
+SGBM_MODES = ("sgbm", "3way", "hh", "hh4", "bm")
 #: How the left-right consistency check is done.
 LR_CHECKS = ("flip", "internal", "none")
 
@@ -39,7 +39,12 @@ class StereoConfig:
     p2_scale: float = 96.0
     """P2 = p2_scale * block_size^2: penalty for larger jumps (smoothness)."""
     mode: str = "3way"
-    """StereoSGBM mode: 'sgbm' (5 paths), '3way' (fastest), 'hh' (8 paths), 'hh4'."""
+    """StereoSGBM mode: 'sgbm' (5 paths), '3way' (fastest), 'hh' (8 paths), 'hh4';
+    or 'bm': OpenCV's local block matcher (cv2.StereoBM, no smoothness term, P1 and
+    P2 unused; block_size >= 5)."""
+    bm_texture_threshold: int = 0
+    """mode 'bm' only: StereoBM's own texture threshold (sum of |prefiltered| over
+    the block below which a pixel is invalid); 0 leaves it to ``texture_threshold``."""
     pre_filter_cap: int = 31
     """Clip of the x-derivative prefilter (OpenCV preFilterCap)."""
     uniqueness_ratio: int = 15
@@ -98,6 +103,8 @@ class StereoConfig:
             bad(f"mode must be one of {SGBM_MODES}, got {self.mode!r}")
         if self.lr_check not in LR_CHECKS:
             bad(f"lr_check must be one of {LR_CHECKS}, got {self.lr_check!r}")
+        if self.mode == "bm" and not 5 <= self.block_size <= 255:
+            bad(f"block_size must be 5-255 with mode 'bm', got {self.block_size}")
         if self.block_size < 1 or self.block_size % 2 == 0:
             bad(f"block_size must be odd and >= 1, got {self.block_size}")
         if not 0 < self.z_min_m < self.z_max_m:
@@ -136,4 +143,8 @@ PRESETS: dict[str, StereoConfig] = {
     ),
     # Speed over density: OpenCV's built-in left-right check, one SGBM pass.
     "fast": StereoConfig(lr_check="internal"),
+    # Speed first: OpenCV's block matcher, one pass with its own left-right check; the
+    # 15-px block and uniqueness 5 keep the targets' density near the default's
+    # (docs/stereo.md, *Block matching*).
+    "bm": StereoConfig(mode="bm", block_size=15, uniqueness_ratio=5, lr_check="internal"),
 }

@@ -51,10 +51,23 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def make_sgbm(cfg: StereoConfig, min_disparity: int, num_disparities: int) -> cv2.StereoSGBM:
-    """The configured cv2.StereoSGBM for grey images (one channel)."""
+def make_sgbm(cfg: StereoConfig, min_disparity: int, num_disparities: int):
+    """The configured matcher for grey images (one channel): cv2.StereoSGBM, or
+    cv2.StereoBM for ``mode='bm'``; both give int16 disparities x16 with the same
+    invalid value, so everything after matching is shared."""
     bs = cfg.block_size
     disp12 = int(np.ceil(cfg.lr_max_diff_px)) if cfg.lr_check == "internal" else -1
+    if cfg.mode == "bm":
+        bm = cv2.StereoBM.create(numDisparities=num_disparities, blockSize=bs)
+        bm.setMinDisparity(min_disparity)
+        bm.setPreFilterType(cv2.StereoBM_PREFILTER_XSOBEL)
+        bm.setPreFilterCap(cfg.pre_filter_cap)
+        bm.setUniquenessRatio(cfg.uniqueness_ratio)
+        bm.setTextureThreshold(cfg.bm_texture_threshold)
+        bm.setDisp12MaxDiff(disp12)
+        bm.setSpeckleWindowSize(0)  # done after our own checks, below
+        bm.setSpeckleRange(0)
+        return bm
     return cv2.StereoSGBM.create(
         minDisparity=min_disparity,
         numDisparities=num_disparities,
