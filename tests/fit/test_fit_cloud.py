@@ -316,6 +316,28 @@ def test_a_dish_seen_with_no_keypoint_is_placed_only_where_its_fit_can_be_checke
     assert isinstance(est, Skip) and "with no keypoint seen the limit is 40 %" in est.reason, est
 
 
+def test_a_grapple_fixture_fit_the_camera_sees_past_is_not_placed():
+    """f4497603's fixture, beside a blanket 0.8 m nearer, got stereo depth 0.3 m in front
+    of itself and was placed there from 2 keypoints in 9 frames; where the camera sees
+    the scene behind such a fit, it is refused."""
+    det, lifted, refined, _, T = _inputs("grapple_fixture", 0)
+    two = _keep(lifted, 2)
+    fr, _, _ = S.scene("grapple_fixture", 0)
+    K, dist = S.RIG.K_left, S.RIG.dist_left
+    est = fit_object(det, two, refined, EYE, depth=S.depth_frame(fr.depth_left), K=K,
+                     dist=dist)
+    assert not isinstance(est, Skip), est
+    assert np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3]) < 0.01
+    # the same cloud, but the frame's depth 30 cm beyond it: the camera sees past the fit
+    far = S.depth_frame(fr.depth_left + 0.3)
+    est = fit_object(det, two, refined, EYE, depth=far, K=K, dist=dist)
+    assert isinstance(est, Skip) and "sees past it" in est.reason, est
+    # the class's limit off: the same fit is placed
+    off = replace(FitConfig(), cloud_max_see_through=(("antenna_dish", 0.3),))
+    est = fit_object(det, two, refined, EYE, off, depth=far, K=K, dist=dist)
+    assert not isinstance(est, Skip), est
+
+
 def test_depth_without_a_camera_matrix_is_an_error():
     det, lifted, refined, _, _ = _inputs("antenna_dish", 1)
     fr, _, _ = S.scene("antenna_dish", 1)

@@ -118,14 +118,19 @@ class FitConfig:
     ends 9.9 degrees and 45 mm off with 94 % of its points on the plate's underside,
     and the test turns it into the pose rolled 180 degrees about the shaft, 6 mm off;
     other classes were not measured through the pipeline (docs/fitting.md section 7)."""
-    cloud_max_see_through: tuple[tuple[str, float], ...] = (("antenna_dish", 0.3),)
+    cloud_max_see_through: tuple[tuple[str, float], ...] = (("antenna_dish", 0.3),
+                                                             ("grapple_fixture", 0.3))
     """(class, share): a cloud-only fit of the class whose camera-facing surface lies in
     front of the frame's depth on more than this share (the camera sees past it,
     ``fit.visibility.view_shares``) is wrong, and the next best brief fit is
     refined in its place.  Needs the frame's depth (``fit_object(depth=...)``).  On the
     RGB-D dishes of fr93202d, fr93203d and f293302d seen with no keypoint (every sixth
     frame), the true poses score 0.1-11 %; fits within 12 mm 0.3-34 %; fits 19-44 mm off
-    11-22 %; fits 96-311 mm off 35-93 % (docs/fitting.md section 7)."""
+    11-22 %; fits 96-311 mm off 35-93 % (docs/fitting.md section 7).  The grapple
+    fixture since the forty-third session: over every third frame of the 230 map runs,
+    its placements seen with at most 2 keypoints (187) score over 30 % in 2 of the 157
+    within 5 cm (both 2 cm off) and in 13 of the 30 farther (f4497603's fixture placed
+    0.5-0.7 m off, from stereo depth 0.3 m in front of it beside a nearer blanket)."""
     cloud_retry_median_ratio: float = 2.0
     """A brief fit refined after the best one was found wrong by those tests must fit the
     cloud about as well: its median |sdf| at most this times the first's, plus 1 mm.
