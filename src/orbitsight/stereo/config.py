@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 from orbitsight.errors import OrbitsightError
 
-#: OpenCV's StereoSGBM modes by name.
+#: Matcher modes by name: OpenCV StereoSGBM's four, or "bm" for cv2.StereoBM.
 SGBM_MODES = ("sgbm", "3way", "hh", "hh4", "bm")
 #: How the left-right consistency check is done.
 LR_CHECKS = ("flip", "internal", "none")

@@ -51,7 +51,7 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def make_sgbm(cfg: StereoConfig, min_disparity: int, num_disparities: int):
+def make_matcher(cfg: StereoConfig, min_disparity: int, num_disparities: int):
     """The configured matcher for grey images (one channel): cv2.StereoSGBM, or
     cv2.StereoBM for ``mode='bm'``; both give int16 disparities x16 with the same
     invalid value, so everything after matching is shared."""
@@ -238,7 +238,7 @@ def _match_grey(
     invalid_raw = (lo - 1) * DISP_SCALE
     pad = lo + num if cfg.pad_left else 0
     timings: dict[str, float] = {}
-    sgbm = make_sgbm(cfg, lo, num)
+    sgbm = make_matcher(cfg, lo, num)
     with _threads(cfg.threads):
         t0 = time.perf_counter()
         raw = _raw(sgbm, gl, gr, pad)
