@@ -42,9 +42,6 @@ class StereoConfig:
     """StereoSGBM mode: 'sgbm' (5 paths), '3way' (fastest), 'hh' (8 paths), 'hh4';
     or 'bm': OpenCV's local block matcher (cv2.StereoBM, no smoothness term, P1 and
     P2 unused; block_size >= 5)."""
-    bm_texture_threshold: int = 0
-    """mode 'bm' only: StereoBM's own texture threshold (sum of |prefiltered| over
-    the block below which a pixel is invalid); 0 leaves it to ``texture_threshold``."""
     pre_filter_cap: int = 31
     """Clip of the x-derivative prefilter (OpenCV preFilterCap)."""
     uniqueness_ratio: int = 15

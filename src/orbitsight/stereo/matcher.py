@@ -63,7 +63,7 @@ def make_matcher(cfg: StereoConfig, min_disparity: int, num_disparities: int):
         bm.setPreFilterType(cv2.StereoBM_PREFILTER_XSOBEL)
         bm.setPreFilterCap(cfg.pre_filter_cap)
         bm.setUniquenessRatio(cfg.uniqueness_ratio)
-        bm.setTextureThreshold(cfg.bm_texture_threshold)
+        bm.setTextureThreshold(0)  # the texture mask below does this job for both
         bm.setDisp12MaxDiff(disp12)
         bm.setSpeckleWindowSize(0)  # done after our own checks, below
         bm.setSpeckleRange(0)
