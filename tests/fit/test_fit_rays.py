@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scenes as S
 
+from orbitsight.catalog import get_template
 from orbitsight.fit import FitConfig, Skip, fit_object
 from orbitsight.fit.joint import refine_joint
 from orbitsight.refine import lift_keypoints, refine_mask
@@ -268,3 +269,46 @@ def test_the_open_end_test_holds_at_the_catalogs_longest_tank():
     assert out["open_sides"] == ["+z"] and out["unmeasured"] == ("C",)
     assert open_ends(tpl, best, pts, ["bottom", "lug_a"], FitConfig(), {},
                       with_depth=["bottom", "lug_a"]) == {}
+
+
+def test_a_keypoint_lifted_behind_a_thin_part_joins_the_fit_as_a_ray():
+    """A grapple fixture's cam (a 2 cm bar) lifted 14 cm behind itself, onto what lies
+    behind it, as stereo does through a loose mask: RANSAC leaves it out, and the joint
+    fit takes its ray, not the one-sided depth bound of a hidden keypoint, which pulls
+    the model back (``FitConfig.outliers_behind_as_rays``)."""
+    det, _, lifted, refined, params, T = _inputs("grapple_fixture", 3)
+    cam = get_template("grapple_fixture").keypoint_names.index("cam_tip")
+    assert lifted.valid[cam]
+    p = lifted.points_cam.copy()
+    p[cam] *= 1.0 + 0.14 / np.linalg.norm(p[cam])
+    behind = replace(lifted, points_cam=p)
+    errors = {}
+    for on in (True, False):
+        cfg = FitConfig(outliers_behind_as_rays=("grapple_fixture",) if on else ())
+        est = fit_object(det, behind, refined, EYE, cfg)
+        assert not isinstance(est, Skip), est
+        errors[on] = (abs(est.params["S"] / params["S"] - 1.0),
+                      float(np.linalg.norm(est.T_cam_obj[:3, 3] - T[:3, 3])))
+    assert errors[True][0] < 0.01 and errors[True][1] < 0.002, errors
+    assert errors[False][0] > 0.05 and errors[False][1] > 0.005, errors  # pulled back
+    est = fit_object(det, behind, refined, EYE)
+    assert est.extra["rays_used"] == 1
+    assert est.extra["keypoints_used"] == int(lifted.valid.sum()) - 1
+
+
+def test_only_outliers_lifted_behind_their_pose_become_rays():
+    """An outlier lifted in front of where the pose puts it (a hidden keypoint, read on
+    the surface before it) keeps its one-sided bound; one lifted behind becomes a ray;
+    inliers and keypoints the fit does not use stay as they were."""
+    from orbitsight.fit.object import _behind_as_rays
+
+    model = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [0.0, 0.1, 1.0], [0.1, 0.1, 1.0]])
+    obs = model * np.array([[1.0], [0.8], [1.3], [1.3]])  # inlier, in front, behind, behind
+    valid = np.ones(4, bool)
+    inliers = np.array([True, False, False, True])
+    only = np.zeros(4, bool)
+    _, _, _, rays = _behind_as_rays((obs, valid, np.ones(4), only), model, inliers)
+    assert rays.tolist() == [False, False, True, False]
+    unused = valid & (np.arange(4) != 2)  # a keypoint the fit does not use stays out
+    _, _, _, rays = _behind_as_rays((obs, unused, np.ones(4), only), model, inliers)
+    assert not rays.any()

@@ -197,6 +197,17 @@ class FitConfig:
     joint fit as rays: their distance across the ray counts, their depth does not."""
     ray_min_presence: float = 0.5
     """Fewest p for a keypoint without depth to count as a ray."""
+    outliers_behind_as_rays: tuple[str, ...] = ("grapple_fixture",)
+    """Classes whose keypoints that RANSAC leaves out, where their lifted point lies behind
+    where the RANSAC pose puts them, join the joint fit as rays
+    (``fit.object._behind_as_rays``), not with the one-sided depth bound of a hidden
+    keypoint: that bound pulls the model back onto the surface the lift read behind a
+    thin part (a grapple fixture's 2 cm cam, lifted through a loose mask onto the plate
+    or hull behind it, pulled S 30-40 % short with stereo: f3997101).  Over every sixth
+    frame of 26 map runs, 20 of 721 keypoint fits change, grapple fixtures' parameters
+    8.5 -> 2.1 % (stereo) and 5.1 -> 1.4 % (RGB-D) in the median of those, ORU boxes'
+    positions 13.6 -> 5.8 mm (stereo); the map runs are rerun class by class (docs/fitting.md
+    section 5)."""
     plate: PlateConfig = field(default_factory=PlateConfig)
     """Classes placed from their plane and outline (``fit.plate``) when fewer than 3
     keypoints have depth and the frame's depth and camera are given: the solar panel,

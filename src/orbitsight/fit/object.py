@@ -157,6 +157,8 @@ def fit_object(
         model_kp = tpl.keypoints_at(params)[order]
         R, t = kabsch(model_kp[inliers], obs[inliers], weight[inliers] + 1e-9)
         starts = [(R, t)]
+        if tpl.name in cfg.outliers_behind_as_rays:
+            with_rays = _behind_as_rays(with_rays, model_kp @ R.T + t, inliers)
 
     obs_r, valid_r, weight_r, only = with_rays
     best = _refine(tpl, pts, obs_r, valid_r, weight_r, starts, params, order, inliers, cfg,
@@ -195,6 +197,23 @@ def _with_rays(lifted: LiftedKeypoints, obs, valid, weight, pts, cfg: FitConfig)
     return (np.where(only[:, None], ray * z, obs), valid | only, np.where(only, p, weight),
             only)
 
+
+
+def _behind_as_rays(with_rays, model_cam: np.ndarray, inliers: np.ndarray):
+    """``with_rays`` with the RANSAC outliers whose lifted point lies behind where the
+    pose puts them (``model_cam`` (k, 3), observed order) made rays: the lift read a
+    surface behind the keypoint (a thin part's background through its mask), so its
+    depth says nothing, while its 2-D position still holds.  The joint fit bounds an
+    outlier's depth from the front (``refine_joint``), right for a hidden keypoint lifted
+    onto the surface in front of it and wrong for one lifted behind, which it pulls back
+    (``FitConfig.outliers_behind_as_rays``)."""
+    obs, valid, weight, only = with_rays
+    norm = np.linalg.norm(obs, axis=1)
+    along = np.einsum("ij,ij->i", model_cam - obs, obs) / np.maximum(norm, 1e-12)
+    behind = valid & ~only & ~inliers & (along < 0.0)
+    if not behind.any():
+        return with_rays
+    return obs, valid, weight, only | behind
 
 
 def _base_seen(tpl, order, used) -> bool:
