@@ -60,10 +60,10 @@ eval-map: $(STAMP)
 # fixed at the seventeenth's end and run once on the eighteenth's final code
 # (94101-94103), blocks map-f1094101 ..., and on three fixed at the eighteenth's end
 # and run once on the nineteenth's final code (94201-94203), blocks map-f1194201 ...,
-# and on fresh12-fresh46 (94301-97803; each set's comment in scripts/eval_map.sh says
-# when it was fixed and run); about 2 minutes each.  SET=fresh47 (97901-97903, fixed in
+# and on fresh12-fresh47 (94301-97903; each set's comment in scripts/eval_map.sh says
+# when it was fixed and run); about 2 minutes each.  SET=fresh48 (98001-98003, fixed in
 # the forty-fourth session) is held out: run it once, on a final code, with
-# `SET=fresh47 bash scripts/eval_map.sh`.
+# `SET=fresh48 bash scripts/eval_map.sh`.
 eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=heldout bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh bash scripts/eval_map.sh
@@ -112,6 +112,7 @@ eval-map-heldout: $(STAMP)
 	PY=$(PY) OUT=$(OUT) SET=fresh44 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh45 bash scripts/eval_map.sh
 	PY=$(PY) OUT=$(OUT) SET=fresh46 bash scripts/eval_map.sh
+	PY=$(PY) OUT=$(OUT) SET=fresh47 bash scripts/eval_map.sh
 
 # The shipped network, reproduced: training data (165 scenes x 8 frames, seed 20000),
 # validation data (5 x 8, seed 30000), 16 epochs from scratch with seed 0, then export

@@ -311,11 +311,17 @@
 #   f4697802  seed 97802, 60 frames
 #   f4697803  seed 97803, 60 frames, one moving object
 # SET=fresh47: three more, fixed at the start of the forty-fourth session, after
-# fresh46's run and before any of these was generated, to be run once on a later final
-# code (blocks map-f4797NNN); develop nothing on them:
+# fresh46's run and before any of these was generated, run once at the end of that
+# session on its code 477b631 (blocks map-f4797NNN; development data since):
 #   f4797901  seed 97901, 60 frames, one moving object
 #   f4797902  seed 97902, 60 frames
 #   f4797903  seed 97903, 60 frames, one moving object
+# SET=fresh48: three more, fixed at the end of the forty-fourth session, after
+# fresh47's run and before any of these was generated, to be run once on a later final
+# code (blocks map-f4898NNN); develop nothing on them:
+#   f4898001  seed 98001, 60 frames, one moving object
+#   f4898002  seed 98002, 60 frames
+#   f4898003  seed 98003, 60 frames, one moving object
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 SET=${SET:-dev}
@@ -419,10 +425,12 @@ elif [ "$SET" = fresh46 ]; then
   RUNS=$'f4697801 97801 60 1\nf4697802 97802 60 0\nf4697803 97803 60 1'
 elif [ "$SET" = fresh47 ]; then
   RUNS=$'f4797901 97901 60 1\nf4797902 97902 60 0\nf4797903 97903 60 1'
+elif [ "$SET" = fresh48 ]; then
+  RUNS=$'f4898001 98001 60 1\nf4898002 98002 60 0\nf4898003 98003 60 1'
 elif [ "$SET" = dev ]; then
   RUNS=$'map60 91001 60 0\nmap40h 91005 40 1\nmap92001 92001 60 0\nmap92002 92002 60 0\nmap92003 92003 60 1'
 else
-  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41, fresh42, fresh43, fresh44, fresh45, fresh46 or fresh47, got '$SET'" >&2
+  echo "SET must be dev, heldout, fresh, fresh2, fresh3, fresh4, fresh5, fresh6, fresh7, fresh8, fresh9, fresh10, fresh11, fresh12, fresh13, fresh14, fresh15, fresh16, fresh17, fresh18, fresh19, fresh20, fresh21, fresh22, fresh23, fresh24, fresh25, fresh26, fresh27, fresh28, fresh29, fresh30, fresh31, fresh32, fresh33, fresh34, fresh35, fresh36, fresh37, fresh38, fresh39, fresh40, fresh41, fresh42, fresh43, fresh44, fresh45, fresh46, fresh47 or fresh48, got '$SET'" >&2
   exit 2
 fi
 while read -r name seed frames moving; do
