@@ -206,8 +206,9 @@ class FitConfig:
     or hull behind it, pulled S 30-40 % short with stereo: f3997101).  Over every sixth
     frame of 26 map runs, 20 of 721 keypoint fits change, grapple fixtures' parameters
     8.5 -> 2.1 % (stereo) and 5.1 -> 1.4 % (RGB-D) in the median of those, and ORU boxes'
-    positions 13.6 -> 5.8 mm (stereo), though boxes are not listed yet: a class joins once
-    the map runs holding it are rerun with it (docs/fitting.md section 5)."""
+    positions 13.6 -> 5.8 mm (stereo); boxes are not listed, because a partial rerun of
+    their map runs fused them farther in 17 of 25 changed map objects (docs/fitting.md
+    section 5)."""
     plate: PlateConfig = field(default_factory=PlateConfig)
     """Classes placed from their plane and outline (``fit.plate``) when fewer than 3
     keypoints have depth and the frame's depth and camera are given: the solar panel,
